@@ -11,7 +11,14 @@ import pytest
 import torch
 from torch.autograd import gradcheck
 
-from twoview.geometry import pose_from_essential, relative_pose_error, skew, weighted_eight_point
+from twoview.geometry import (
+    normalize_keypoints,
+    pose_from_essential,
+    pose_from_fundamental,
+    relative_pose_error,
+    skew,
+    weighted_eight_point,
+)
 
 f64 = torch.float64
 
@@ -210,3 +217,14 @@ class TestRelativePoseError:
             relative_pose_error(self.I3, self.T, self.I3, torch.zeros(2, 3, dtype=f64))
         with pytest.raises(ValueError, match="R: expected shape"):
             relative_pose_error(torch.eye(3), self.T, self.I3, self.T)
+
+
+class TestPoseFromFundamental:
+    def test_recovers_gt_from_pixel_F(self, geo: SimpleNamespace) -> None:
+        scenes = [geo.make_scene(s, 40) for s in range(3)]
+        K0, K1 = geo.stack(scenes, "K0"), geo.stack(scenes, "K1")
+        x0, x1 = geo.stack(scenes, "x0"), geo.stack(scenes, "x1")
+        torch.testing.assert_close(normalize_keypoints(x0, K0), geo.stack(scenes, "x0n"))
+        R, t = pose_from_fundamental(geo.stack(scenes, "F"), K0, K1, x0, x1)
+        torch.testing.assert_close(R, geo.stack(scenes, "R"), atol=1e-9, rtol=0)
+        torch.testing.assert_close(t, geo.stack(scenes, "t"), atol=1e-9, rtol=0)

@@ -14,14 +14,21 @@ from twoview.geometry.epipolar import (
     weighted_eight_point,
 )
 from twoview.geometry.linalg import project_rank2, skew
-from twoview.geometry.pose import pose_from_essential, relative_pose_error
+from twoview.geometry.pose import (
+    normalize_keypoints,
+    pose_from_essential,
+    pose_from_fundamental,
+    relative_pose_error,
+)
 
 __all__ = [
     "design_matrix",
     "essential_from_fundamental",
     "fundamental_from_essential",
+    "normalize_keypoints",
     "normalize_points",
     "pose_from_essential",
+    "pose_from_fundamental",
     "project_rank2",
     "relative_pose_error",
     "sampson_distance",

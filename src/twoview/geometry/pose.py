@@ -117,6 +117,41 @@ def pose_from_essential(
     return Rs[rows, best].to(dtype), ts[rows, best].to(dtype)
 
 
+def normalize_keypoints(x: Tensor, K: Tensor) -> Tensor:
+    """Pixel points to K-normalised camera coordinates, K^-1 [x, 1].
+
+    Args:
+        x: (B, N, 2) pixel coordinates.
+        K: (B, 3, 3) intrinsics.
+
+    Returns:
+        (B, N, 2) normalised coordinates.
+    """
+    _check_shapes(("x", x, ("B", "N", 2)), ("K", K, ("B", 3, 3)))
+    dtype = _check_float(("x", x), ("K", K))
+    xh = torch.cat([x.to(torch.float64), torch.ones_like(x[..., :1], dtype=torch.float64)], -1)
+    xn = xh @ torch.linalg.inv(K.to(torch.float64)).mT
+    return (xn[..., :2] / xn[..., 2:]).to(dtype)
+
+
+def pose_from_fundamental(
+    F: Tensor, K0: Tensor, K1: Tensor, x0: Tensor, x1: Tensor, mask: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """(R, t) from a pixel-frame F: E = K1^T F K0, then :func:`pose_from_essential`.
+
+    Args:
+        F: (B, 3, 3) with x1^T F x0 = 0 in pixels.
+        K0, K1: (B, 3, 3) intrinsics.
+        x0, x1: (B, N, 2) pixel matches for the cheirality vote.
+        mask: optional (B, N) bool, the matches that vote.
+
+    Returns:
+        R: (B, 3, 3), t: (B, 3) unit.
+    """
+    E = K1.mT.to(F.dtype) @ F @ K0.to(F.dtype)
+    return pose_from_essential(E, normalize_keypoints(x0, K0), normalize_keypoints(x1, K1), mask)
+
+
 def relative_pose_error(
     R: Tensor, t: Tensor, R_gt: Tensor, t_gt: Tensor, *, ignore_gt_t_thr: float = 0.0
 ) -> tuple[Tensor, Tensor]:

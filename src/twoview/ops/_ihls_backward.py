@@ -22,6 +22,22 @@ _MAX_COND = 1e10
 _PINV_RTOL = 1e-10
 
 
+def robust_weights(residual: Tensor, p: Tensor, eps: Tensor) -> Tensor:
+    """IRLS weights ((r^2 + eps) / eps)^((p-2)/2), scaled into (0, 1].
+
+    Dividing by eps^((p-2)/2) changes no minimiser and keeps Gamma well scaled;
+    exp(log1p(.)) is both faster than pow with a tensor exponent and exact for small r.
+
+    Args:
+        residual: (B, N) residuals r = A f.
+        p, eps: (B,) parameters.
+
+    Returns:
+        (B, N) weights.
+    """
+    return torch.exp(torch.log1p(residual.square() / eps[:, None]) * ((p[:, None] - 2.0) * 0.5))
+
+
 def stationarity(A: Tensor, p: Tensor, eps: Tensor, f: Tensor) -> Tensor:
     """KKT residual g = (I - f f^T) A^T (w~(A f) * A f), shape (B, d).
 
@@ -29,8 +45,7 @@ def stationarity(A: Tensor, p: Tensor, eps: Tensor, f: Tensor) -> Tensor:
         A: (B, N, d). p, eps: (B,). f: (B, d) unit vectors.
     """
     residual = torch.einsum("bnd,bd->bn", A, f)
-    weights = (residual.square() / eps[:, None] + 1.0).pow((p[:, None] - 2.0) * 0.5)
-    h = torch.einsum("bnd,bn->bd", A, weights * residual)
+    h = torch.einsum("bnd,bn->bd", A, robust_weights(residual, p, eps) * residual)
     return h - (h * f).sum(-1, keepdim=True) * f
 
 

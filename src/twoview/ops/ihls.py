@@ -23,7 +23,7 @@ from typing import Literal, NamedTuple
 import torch
 from torch import Tensor
 
-from twoview.ops._ihls_backward import implicit_vjp
+from twoview.ops._ihls_backward import implicit_vjp, robust_weights
 
 Backward = Literal["implicit", "unrolled"]
 
@@ -178,22 +178,6 @@ def _as_batch_param(value: float | Tensor, name: str, batch: int, device) -> Ten
     return value
 
 
-def robust_weights(residual: Tensor, p: Tensor, eps: Tensor) -> Tensor:
-    """IRLS weights ((r^2 + eps) / eps)^((p-2)/2), scaled into (0, 1].
-
-    Dividing by eps^((p-2)/2) changes no minimiser and keeps Gamma well scaled.
-
-    Args:
-        residual: (B, N) residuals r = A f.
-        p, eps: (B,) parameters.
-
-    Returns:
-        (B, N) weights.
-    """
-    ratio = residual.square() / eps[:, None] + 1.0
-    return ratio.pow((p[:, None] - 2.0) * 0.5)
-
-
 def _u_min(gram: Tensor) -> tuple[Tensor, Tensor]:
     """Eigenvector of the smallest eigenvalue and all eigenvalues of a (B, d, d) SPD matrix."""
     evals, evecs = torch.linalg.eigh(gram)
@@ -213,22 +197,48 @@ def _canonical_sign(f: Tensor) -> Tensor:
     return f * sign
 
 
+def _initial(A: Tensor, f0: Tensor | None) -> Tensor:
+    if f0 is None:
+        return _u_min(A.mT @ A)[0]
+    f = f0.to(A.dtype)
+    return f / f.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny)
+
+
+def _gram(A: Tensor, f: Tensor, p: Tensor, eps: Tensor) -> Tensor:
+    """Gamma = A^T diag(w(A f)) A, shape (B, d, d)."""
+    weights = robust_weights(torch.einsum("bnd,bd->bn", A, f), p, eps)
+    return torch.einsum("bnd,bn,bne->bde", A, weights, A)
+
+
+def _finish(
+    f: Tensor, gram: Tensor, iterations: Tensor, active: Tensor, kkt: Tensor
+) -> tuple[Tensor, IHLSResult]:
+    with torch.no_grad():
+        evals = torch.linalg.eigvalsh(gram.detach())
+        scale = evals.abs().sum(-1).clamp_min(torch.finfo(torch.float64).tiny)
+        degenerate = evals[:, 1] <= _DEGENERATE_RTOL * scale
+    f = _canonical_sign(f)
+    converged = ~active & ~degenerate
+    return f, IHLSResult(f, iterations, converged, kkt, degenerate)
+
+
 def _iterate(
     A: Tensor, p: Tensor, eps: Tensor, f0: Tensor | None, max_iters: int, tol: float
 ) -> tuple[Tensor, IHLSResult]:
-    """The forward iterations in float64; differentiable if the inputs require grad."""
+    """Forward iterations in float64, differentiable (the unrolled mode).
+
+    Converged pairs are frozen with ``torch.where`` so the graph stays dense.
+    """
+    if not torch.is_grad_enabled() or not (A.requires_grad or p.requires_grad
+                                           or eps.requires_grad):
+        return _iterate_compact(A, p, eps, f0, max_iters, tol)
     batch = A.shape[0]
-    if f0 is None:
-        f, evals = _u_min(A.mT @ A)
-    else:
-        f = f0.to(A.dtype)
-        f = f / f.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+    f = _initial(A, f0)
     iterations = torch.zeros(batch, dtype=torch.int64, device=A.device)
     active = torch.ones(batch, dtype=torch.bool, device=A.device)
     kkt = torch.full((batch,), float("inf"), dtype=torch.float64, device=A.device)
     for step in range(max_iters + 1):
-        weights = robust_weights(torch.einsum("bnd,bd->bn", A, f), p, eps)
-        gram = (A * weights[..., None]).mT @ A
+        gram = _gram(A, f, p, eps)
         with torch.no_grad():
             kkt = torch.where(active, _relative_kkt(gram.detach(), f.detach()), kkt)
             active = active & (kkt > tol)
@@ -237,13 +247,47 @@ def _iterate(
         f_new, _ = _u_min(gram)
         f = torch.where(active[:, None], _align(f_new, f), f)
         iterations = iterations + active.long()
-    with torch.no_grad():
-        _, evals = _u_min(gram.detach())
-        scale = evals.abs().sum(-1).clamp_min(torch.finfo(torch.float64).tiny)
-        degenerate = evals[:, 1] <= _DEGENERATE_RTOL * scale
-    f = _canonical_sign(f)
-    converged = ~active & ~degenerate
-    return f, IHLSResult(f, iterations, converged, kkt, degenerate)
+    return _finish(f, gram, iterations, active, kkt)
+
+
+def _iterate_compact(
+    A: Tensor, p: Tensor, eps: Tensor, f0: Tensor | None, max_iters: int, tol: float
+) -> tuple[Tensor, IHLSResult]:
+    """Forward iterations without autograd, computing only the pairs still running.
+
+    Finished pairs are written out and dropped from the working set once they make up a
+    quarter of it, so a batch costs about its mean iteration count, not its maximum.
+    """
+    batch, _, dim = A.shape
+    f_out = _initial(A, f0)
+    gram_out = torch.zeros(batch, dim, dim, dtype=A.dtype, device=A.device)
+    iterations = torch.zeros(batch, dtype=torch.int64, device=A.device)
+    kkt = torch.full((batch,), float("inf"), dtype=torch.float64, device=A.device)
+    active = torch.ones(batch, dtype=torch.bool, device=A.device)
+    idx = torch.arange(batch, device=A.device)
+    A_w, p_w, eps_w, f_w = A, p, eps, f_out.clone()
+    running = torch.ones(batch, dtype=torch.bool, device=A.device)  # within the working set
+    for step in range(max_iters + 1):
+        gram = _gram(A_w, f_w, p_w, eps_w)
+        kkt_w = _relative_kkt(gram, f_w)
+        newly_done = running & ((kkt_w <= tol) | (step == max_iters))
+        if bool(newly_done.any()):
+            out = idx[newly_done]
+            f_out[out], gram_out[out] = f_w[newly_done], gram[newly_done]
+            kkt[out] = kkt_w[newly_done]
+            active[out] = kkt_w[newly_done] > tol
+            running = running & ~newly_done
+            n_running = int(running.sum())
+            if n_running == 0:
+                break
+            if n_running <= 0.75 * running.numel():
+                A_w, p_w, eps_w, f_w = A_w[running], p_w[running], eps_w[running], f_w[running]
+                gram, idx = gram[running], idx[running]
+                running = torch.ones(n_running, dtype=torch.bool, device=A.device)
+        f_new, _ = _u_min(gram)
+        f_w = torch.where(running[:, None], _align(f_new, f_w), f_w)
+        iterations[idx[running]] += 1
+    return _finish(f_out, gram_out, iterations, active, kkt)
 
 
 def _relative_kkt(gram: Tensor, f: Tensor) -> Tensor:

@@ -1,0 +1,28 @@
+# Set-up is part of every target, so `make train` and `make test` work on a fresh machine.
+PYTHON ?= python
+# The CPU wheel; an unpinned torch pulls a multi-GB CUDA build. GPU users: TORCH_SPEC=torch
+TORCH_SPEC ?= torch==2.13.0
+PYTEST_ARGS ?= -m "not slow"
+
+.PHONY: install train eval test test-all bench lint
+
+install:
+	$(PYTHON) -m pip install --quiet "$(TORCH_SPEC)"
+	$(PYTHON) -m pip install --quiet -e ".[dev]"
+
+train: install
+	$(PYTHON) train.py
+
+# pytest exits 5 when it collects nothing; that is a failure too (make exits non-zero).
+test: install
+	@$(PYTHON) -m pytest $(PYTEST_ARGS); status=$$?; \
+	if [ $$status -eq 5 ]; then echo "pytest collected no tests" >&2; fi; exit $$status
+
+test-all: install
+	$(PYTHON) -m pytest
+
+bench: install
+	$(PYTHON) benchmarks/ihls.py
+
+lint:
+	ruff check src tests benchmarks scripts train.py eval.py

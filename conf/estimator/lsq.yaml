@@ -1,0 +1,3 @@
+# plain normalised 8-point
+_target_: twoview.estimators.build
+name: lsq

@@ -1,0 +1,14 @@
+# GeometryHead: g_init -> weighted 8-point F_0 -> M x (r_epi -> g_ref -> IHLS)
+_target_: twoview.models.GeometryHead
+iterations: 2
+mode: fundamental
+use_tau: true
+g_init:
+  _target_: twoview.models.WeightNet
+  in_channels: 8
+  widths: [128, 128, 128, 128]
+g_ref:
+  _target_: twoview.models.WeightNet
+  in_channels: 10
+  widths: [128, 128, 128, 128]
+solver: ${solver}

@@ -1,0 +1,34 @@
+"""Relative-pose estimators: one slot, one result type (glue-factory's solver slot).
+
+Registered names: ``ransac``, ``magsac``, ``magsac_px`` (OpenCV), ``lsq``, ``ihls``
+(classic) and ``learned`` (the GeometryHead, ``build("learned", ckpt=PATH)``).
+"""
+
+from twoview.estimators.base import (
+    ESTIMATORS,
+    Estimator,
+    EstimatorFailure,
+    EstimatorResult,
+    available_estimators,
+    build,
+    register,
+)
+from twoview.estimators.classic import IHLSEstimator, LSQEstimator
+from twoview.estimators.learned import LearnedEstimator
+from twoview.estimators.opencv import MagsacEstimator, MagsacPxEstimator, RansacEstimator
+
+__all__ = [
+    "ESTIMATORS",
+    "Estimator",
+    "EstimatorFailure",
+    "EstimatorResult",
+    "IHLSEstimator",
+    "LSQEstimator",
+    "LearnedEstimator",
+    "MagsacEstimator",
+    "MagsacPxEstimator",
+    "RansacEstimator",
+    "available_estimators",
+    "build",
+    "register",
+]

@@ -1,0 +1,208 @@
+"""The learned estimator: a trained :class:`twoview.models.GeometryHead` in the estimator slot.
+
+``twoview.models`` and ``twoview.lit`` are imported lazily (inside functions), so the
+classic estimators and the benchmark never pull in the network code.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from twoview.estimators.base import Estimator, EstimatorResult, register
+from twoview.geometry import essential_from_fundamental, pose_from_essential
+
+__all__ = ["LearnedEstimator"]
+
+MODES = ("fundamental", "essential")
+
+
+def _k_normalize(x: Tensor, K: Tensor) -> Tensor:
+    """(B, N, 2) pixels -> ((u - cx) / fx, (v - cy) / fy) with K (B, 3, 3)."""
+    return (x - K[:, None, :2, 2]) / torch.diagonal(K, dim1=-2, dim2=-1)[:, None, :2]
+
+
+class LearnedEstimator(Estimator):
+    """Runs a GeometryHead (batched or per pair) and turns its final F_M into a pose.
+
+    E = K1^T F_M K0 (``mode="fundamental"``) or the head's own final E (``mode="essential"``,
+    which needs a head built with ``mode="essential"``), then ``pose_from_essential`` with
+    the valid matches whose final weight gamma exceeds ``inlier_threshold`` voting (all
+    valid matches when fewer than 5 do), as in ``GeometryHeadModule.pose_errors``. The
+    head runs in eval mode under ``torch.no_grad`` (its train/eval flag is restored).
+
+    ``inliers`` are the final weights gamma_M of the valid matches (N,) float. ``time_s`` of
+    a batched call is the batch time divided by the batch size. ``info`` holds
+    ``converged`` (every IHLS solve converged) and ``num_votes``.
+
+    Args:
+        head: a ``twoview.models.GeometryHead`` (or any module with its forward contract).
+        device: device the head runs on.
+        mode: "fundamental" or "essential" (see above).
+        inlier_threshold: weight above which a match votes in the cheirality check.
+    """
+
+    name = "learned"
+    min_matches = 8
+
+    def __init__(
+        self, head: nn.Module, device: str | torch.device = "cpu", mode: str = "fundamental",
+        inlier_threshold: float = 0.5,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
+        self.device = torch.device(device)
+        self.head = head.to(self.device)
+        self.mode = mode
+        self.inlier_threshold = float(inlier_threshold)
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, device: str | torch.device = "cpu", mode: str = "fundamental",
+        inlier_threshold: float | None = None,
+    ) -> LearnedEstimator:
+        """Load the head of a ``twoview.lit.GeometryHeadModule`` Lightning checkpoint.
+
+        Args:
+            path: checkpoint file.
+            device: map_location and the device the head runs on.
+            mode: see the class docstring.
+            inlier_threshold: None uses the module's ``inlier_threshold`` hyperparameter
+                (0.5 when absent).
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist (the message names it).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"learned estimator: checkpoint not found: {path}")
+        from twoview.lit import GeometryHeadModule
+
+        module = GeometryHeadModule.load_from_checkpoint(str(path), map_location=device)
+        if inlier_threshold is None:
+            inlier_threshold = float(getattr(module, "hparams", {}).get("inlier_threshold", 0.5))
+        est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold)
+        est.checkpoint = str(path)
+        return est
+
+    def __repr__(self) -> str:
+        ckpt = getattr(self, "checkpoint", None)
+        return (f"LearnedEstimator(head={type(self.head).__name__}, device={str(self.device)!r}, "
+                f"mode={self.mode!r}, inlier_threshold={self.inlier_threshold}, ckpt={ckpt!r})")
+
+    # ------------------------------------------------------------------ running
+    def _run(
+        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor
+    ) -> list[EstimatorResult]:
+        """Batched forward + pose. Inputs (B, N, .) on any device; see estimate_batch."""
+        dev, f64 = self.device, torch.float64
+        x0, x1 = x0.to(dev, f64), x1.to(dev, f64)
+        K0, K1 = K0.to(dev, f64), K1.to(dev, f64)
+        tau, mask = tau.to(dev, torch.float32), mask.to(dev).bool()
+        was_training = self.head.training
+        self.head.eval()
+        try:
+            with torch.no_grad():
+                out = self.head(x0, x1, tau, mask, K0, K1)
+        finally:
+            self.head.train(was_training)
+        F = out["F"][-1].to(f64)
+        w = out["weights"][-1].to(f64)
+        if self.mode == "essential":
+            if out.get("E") is None:
+                raise ValueError("learned: mode='essential' needs a head built in essential mode")
+            E = out["E"][-1].to(f64)
+        else:
+            E = essential_from_fundamental(F, K0, K1)
+        finite = torch.isfinite(F).flatten(1).all(1) & torch.isfinite(E).flatten(1).all(1)
+        E = torch.where(finite[:, None, None], E, torch.eye(3, dtype=f64, device=dev))
+        vote = mask & (w > self.inlier_threshold)
+        vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
+        R, t = pose_from_essential(E, _k_normalize(x0, K0), _k_normalize(x1, K1), vote)
+        converged = out.get("converged")
+        results = []
+        for i in range(x0.shape[0]):
+            m = mask[i]
+            n = int(m.sum())
+            info: dict[str, Any] = {"num_votes": int(vote[i].sum())}
+            if converged is not None:
+                info["converged"] = bool(converged[i])
+            if n < self.min_matches or not bool(finite[i]):
+                reason = "too_few_matches" if n < self.min_matches else "non_finite_output"
+                results.append(self._fail(reason, f"{reason} (n={n})", **info))
+                continue
+            results.append(EstimatorResult(
+                R=R[i].cpu().numpy(), t=t[i].cpu().numpy(), F=F[i].cpu().numpy(),
+                E=(E[i] / E[i].norm()).cpu().numpy(), inliers=w[i][m].cpu().numpy(),
+                success=True, info=info,
+            ))
+        return results
+
+    def _estimate(
+        self, x0: np.ndarray, x1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+        tau: np.ndarray | None,
+    ) -> EstimatorResult:
+        if tau is None:
+            raise ValueError("learned: the GeometryHead needs tau (N, 4) side features")
+        n = x0.shape[0]
+        return self._run(
+            torch.from_numpy(x0)[None], torch.from_numpy(x1)[None], torch.from_numpy(tau)[None],
+            torch.ones(1, n, dtype=torch.bool), torch.from_numpy(K0)[None],
+            torch.from_numpy(K1)[None],
+        )[0]
+
+    def estimate_batch(self, batch: dict[str, Any]) -> list[EstimatorResult]:
+        """Run the head once on a whole collated batch.
+
+        Args:
+            batch: ``collate_pairs`` output with ``x0``, ``x1`` (B, M, 2), ``tau`` (B, M, 4),
+                ``mask`` (B, M), ``K0``, ``K1`` (B, 3, 3).
+
+        Returns:
+            B results; pairs with fewer than 8 valid matches or a non-finite F fail. A
+            ``LinAlgError`` in the batched solve falls back to per-pair calls.
+        """
+        start = time.perf_counter()
+        x0 = torch.as_tensor(batch["x0"])
+        mask = torch.as_tensor(batch.get("mask", torch.ones(x0.shape[:2], dtype=torch.bool)))
+        if x0.shape[1] < self.min_matches:
+            results = [self._fail("too_few_matches", f"{x0.shape[1]} matches")
+                       for _ in range(x0.shape[0])]
+        else:
+            try:
+                results = self._run(
+                    x0, torch.as_tensor(batch["x1"]), torch.as_tensor(batch["tau"]), mask,
+                    torch.as_tensor(batch["K0"]), torch.as_tensor(batch["K1"]),
+                )
+            except (torch.linalg.LinAlgError, np.linalg.LinAlgError):
+                return super().estimate_batch(batch)
+        per_pair = (time.perf_counter() - start) / max(len(results), 1)
+        for r in results:
+            r.time_s = per_pair
+        return results
+
+
+@register("learned")
+def build_learned(
+    ckpt: str | Path | None = None, head: nn.Module | None = None,
+    device: str | torch.device = "cpu", mode: str = "fundamental",
+    inlier_threshold: float | None = None,
+) -> LearnedEstimator:
+    """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
+
+    Raises:
+        ValueError: if neither or both of ``ckpt`` and ``head`` are given.
+        FileNotFoundError: if ``ckpt`` does not exist.
+    """
+    if (ckpt is None) == (head is None):
+        raise ValueError("build('learned', ...): pass exactly one of ckpt=PATH or head=module")
+    if ckpt is not None:
+        return LearnedEstimator.from_checkpoint(ckpt, device=device, mode=mode,
+                                                inlier_threshold=inlier_threshold)
+    thr = 0.5 if inlier_threshold is None else inlier_threshold
+    return LearnedEstimator(head, device=device, mode=mode, inlier_threshold=thr)

@@ -1,0 +1,256 @@
+"""The learned geometry head of IHLS: g_init + weighted 8-point, then M x (g_ref + IHLS).
+
+All geometry runs in float64 in a per-pair working frame c = T x (homogeneous):
+
+* ``mode="fundamental"``: T is the Hartley normalisation over the valid matches of each view,
+  the frame matrix is the normalised fundamental matrix F_c, and F = T1^T F_c T0;
+* ``mode="essential"``: T = K^-1 (K-normalised coordinates), the frame matrix is the
+  essential matrix E, and F = K1^-T E K0^-1.
+
+The estimates F_m are returned in pixel coordinates with unit Frobenius norm and the entry of
+largest magnitude positive (the convention of :func:`twoview.geometry.weighted_eight_point`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+from torch import Tensor, nn
+
+from twoview.geometry import (
+    design_matrix,
+    normalize_points,
+    project_rank2,
+    symmetric_epipolar_distance,
+    weighted_eight_point,
+)
+from twoview.models.solver import IHLSSolver
+from twoview.models.weightnet import WeightNet
+
+__all__ = ["GeometryHead", "INIT_CHANNELS", "REF_CHANNELS"]
+
+INIT_CHANNELS = 8
+"""Input channels of g_init: frame coordinates (x0, y0, x1, y1) and tau (4)."""
+
+REF_CHANNELS = 10
+"""Input channels of g_ref: those of g_init, the scaled residual and the previous weight."""
+
+Mode = Literal["fundamental", "essential"]
+
+
+def _unit_frobenius(M: Tensor) -> Tensor:
+    """(B, 3, 3) scaled to unit Frobenius norm with the largest-|.| entry positive."""
+    flat = M.flatten(-2)
+    flat = flat / (flat * flat).sum(-1, keepdim=True).clamp_min(1e-300).sqrt()
+    idx = flat.detach().abs().argmax(-1, keepdim=True)
+    sign = torch.where(flat.detach().gather(-1, idx) < 0, -1.0, 1.0).to(flat.dtype)
+    return (flat * sign).unflatten(-1, (3, 3))
+
+
+def _apply_h(T: Tensor, x: Tensor) -> Tensor:
+    """Apply an affine (B, 3, 3) transform (last row 0 0 1) to (B, N, 2) points."""
+    return x @ T[:, :2, :2].mT + T[:, None, :2, 2]
+
+
+class GeometryHead(nn.Module):
+    """Learned outlier-robust two-view geometry: F_0 from g_init, then M IHLS refinements.
+
+    Step 0: gamma_0 = g_init(c0, c1, tau) and F_0 = weighted 8-point with gamma_0.
+    Step m = 1..M: r = symmetric epipolar distance of the matches under F_{m-1} (pixels),
+    gamma_m = g_ref(c0, c1, tau, min(r, clamp) / clamp, gamma_{m-1}) (shared weights across
+    steps), A = design_matrix(c0, c1) * gamma_m (zero rows at padding), f = IHLS(A) started
+    from the gamma-weighted least-squares solution (or from F_{m-1} if ``solver.warm_start``),
+    F_m = de-normalise(project_rank2(f)). Gradients flow into both nets through the IHLS
+    backward, the 8-point solve and the residual input of g_ref.
+
+    Args:
+        g_init: weight net with ``in_channels == INIT_CHANNELS`` (8).
+        g_ref: weight net with ``in_channels == REF_CHANNELS`` (10).
+        solver: the IHLS solver of the refinement steps.
+        iterations: number M >= 0 of refinement steps.
+        mode: "fundamental" (uncalibrated, Hartley frame) or "essential" (K-normalised frame;
+            K0, K1 required in ``forward``).
+        residual_clamp: clamp (pixels) of the symmetric epipolar distance fed to g_ref, which
+            sees it rescaled to [0, 1].
+        use_tau: feed the side features tau; when False they are replaced by zeros (the
+            "no side features" ablation; channel counts stay the same).
+    """
+
+    def __init__(
+        self,
+        g_init: WeightNet,
+        g_ref: WeightNet,
+        solver: IHLSSolver,
+        iterations: int = 2,
+        mode: Mode = "fundamental",
+        residual_clamp: float = 50.0,
+        use_tau: bool = True,
+    ) -> None:
+        super().__init__()
+        if getattr(g_init, "in_channels", INIT_CHANNELS) != INIT_CHANNELS:
+            raise ValueError(
+                f"g_init: expected in_channels={INIT_CHANNELS}, got {g_init.in_channels}"
+            )
+        if getattr(g_ref, "in_channels", REF_CHANNELS) != REF_CHANNELS:
+            raise ValueError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
+        if iterations < 0:
+            raise ValueError(f"iterations: must be >= 0, got {iterations}")
+        if mode not in ("fundamental", "essential"):
+            raise ValueError(f"mode: must be 'fundamental' or 'essential', got {mode!r}")
+        if not residual_clamp > 0:
+            raise ValueError(f"residual_clamp: must be > 0, got {residual_clamp}")
+        self.g_init = g_init
+        self.g_ref = g_ref
+        self.solver = solver
+        self.iterations = int(iterations)
+        self.mode = mode
+        self.residual_clamp = float(residual_clamp)
+        self.use_tau = bool(use_tau)
+
+    # ------------------------------------------------------------------ helpers
+    def _check(
+        self,
+        x0: Tensor,
+        x1: Tensor,
+        tau: Tensor,
+        mask: Tensor,
+        K0: Tensor | None,
+        K1: Tensor | None,
+    ) -> None:
+        for name, t in (("x0", x0), ("x1", x1), ("tau", tau), ("mask", mask)):
+            if not isinstance(t, Tensor):
+                raise ValueError(f"{name}: expected a tensor, got {type(t).__name__}")
+        if x0.ndim != 3 or x0.shape[-1] != 2 or x0.shape[1] < 8:
+            raise ValueError(f"x0: expected shape (B, N>=8, 2), got {tuple(x0.shape)}")
+        b, n = x0.shape[:2]
+        expected = {"x1": (x1, (b, n, 2)), "tau": (tau, (b, n, 4)), "mask": (mask, (b, n))}
+        for name, (t, shape) in expected.items():
+            if tuple(t.shape) != shape:
+                raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        if self.mode == "essential":
+            for name, K in (("K0", K0), ("K1", K1)):
+                if K is None:
+                    raise ValueError(f"{name}: required in essential mode")
+                if tuple(K.shape) != (b, 3, 3):
+                    raise ValueError(f"{name}: expected shape ({b}, 3, 3), got {tuple(K.shape)}")
+
+    def _frame(
+        self, x0: Tensor, x1: Tensor, w: Tensor, K0: Tensor | None, K1: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Working-frame points c0, c1 (B, N, 2) and transforms T0, T1 (B, 3, 3), float64."""
+        if self.mode == "essential":
+            assert K0 is not None and K1 is not None
+            T0 = torch.linalg.inv(K0.to(torch.float64))
+            T1 = torch.linalg.inv(K1.to(torch.float64))
+            return _apply_h(T0, x0), _apply_h(T1, x1), T0, T1
+        c0, T0 = normalize_points(x0, w)
+        c1, T1 = normalize_points(x1, w)
+        return c0, c1, T0, T1
+
+    def _to_pixels(self, Fc: Tensor, T0: Tensor, T1: Tensor) -> Tensor:
+        return _unit_frobenius(T1.mT @ Fc @ T0)
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        x0: Tensor,
+        x1: Tensor,
+        tau: Tensor,
+        mask: Tensor,
+        K0: Tensor | None = None,
+        K1: Tensor | None = None,
+    ) -> dict[str, Any]:
+        """Estimate the two-view geometry of a padded batch of matches.
+
+        Args:
+            x0: (B, N, 2) pixel coordinates in view 0, N >= 8.
+            x1: (B, N, 2) matching pixel coordinates in view 1.
+            tau: (B, N, 4) side features of the matches.
+            mask: (B, N) bool, True at valid (non-padded) matches.
+            K0: (B, 3, 3) intrinsics of view 0; required when ``mode == "essential"``.
+            K1: (B, 3, 3) intrinsics of view 1; required when ``mode == "essential"``.
+
+        Returns:
+            dict with
+            ``"F"``: list of M+1 (B, 3, 3) fundamental matrices in pixels, x1^T F x0 = 0,
+            unit Frobenius norm, dtype of ``x0``;
+            ``"E"``: list of M+1 (B, 3, 3) unit-Frobenius essential matrices (rank 2, not
+            projected to equal singular values) in essential mode, else None;
+            ``"weights"``: list of M+1 (B, N) weights gamma_m in (0, 1), 0 at padding;
+            ``"iterations"``: (B, M) int64 IHLS steps per refinement;
+            ``"kkt_residual"``: (B, M) float64 relative KKT residual of each solve;
+            ``"degenerate"``: (B, M) bool, solves flagged degenerate;
+            ``"converged"``: (B,) bool, every solve converged and none was degenerate (True
+            when M = 0).
+        """
+        self._check(x0, x1, tau, mask, K0, K1)
+        f64 = torch.float64
+        m = mask != 0
+        w = m.to(f64)
+        zero = torch.zeros((), dtype=f64, device=x0.device)
+        # Padded entries never reach the geometry (even non-finite ones).
+        x0d = torch.where(m[..., None], x0.to(f64), zero)
+        x1d = torch.where(m[..., None], x1.to(f64), zero)
+        c0, c1, T0, T1 = self._frame(x0d, x1d, w, K0, K1)
+        c0 = torch.where(m[..., None], c0, zero)
+        c1 = torch.where(m[..., None], c1, zero)
+        tau_f = (
+            torch.where(m[..., None], tau.to(f64), zero)
+            if self.use_tau
+            else (torch.zeros_like(tau, dtype=f64))
+        )
+        base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
+
+        gamma = self.g_init(base, m).to(f64) * w
+        Fc = weighted_eight_point(c0, c1, gamma)
+        frames, weights = [Fc], [gamma]
+        rows = design_matrix(c0, c1)  # (B, N, 9)
+        its, kkts, degs, convs = [], [], [], []
+        for _ in range(self.iterations):
+            F_prev = self._to_pixels(Fc, T0, T1)
+            r = symmetric_epipolar_distance(x0d, x1d, F_prev)
+            r = r.clamp_max(self.residual_clamp) / self.residual_clamp
+            r = torch.where(m, r, zero)
+            feats = torch.cat([base, r[..., None], gamma[..., None]], dim=-1)
+            gamma = self.g_ref(feats, m).to(f64) * w
+            f0 = Fc.detach().flatten(-2) if self.solver.warm_start else None
+            res = self.solver(rows * gamma[..., None], f0)
+            Fc = _unit_frobenius(project_rank2(res.f.to(f64).unflatten(-1, (3, 3))))
+            frames.append(Fc)
+            weights.append(gamma)
+            its.append(res.iterations)
+            kkts.append(res.kkt_residual)
+            degs.append(res.degenerate)
+            convs.append(res.converged & ~res.degenerate)
+
+        b = x0.shape[0]
+        dtype = x0.dtype if x0.is_floating_point() else torch.get_default_dtype()
+        F_list = [self._to_pixels(Fc, T0, T1).to(dtype) for Fc in frames]
+        E_list = None
+        if self.mode == "essential":
+            E_list = [_unit_frobenius(Ec).to(dtype) for Ec in frames]
+
+        def stack(items: list[Tensor], dt: torch.dtype) -> Tensor:
+            if items:
+                return torch.stack(items, dim=1)
+            return torch.zeros(b, 0, dtype=dt, device=x0.device)
+
+        converged = torch.ones(b, dtype=torch.bool, device=x0.device)
+        for c in convs:
+            converged = converged & c
+        return {
+            "F": F_list,
+            "E": E_list,
+            "weights": [g.to(dtype) for g in weights],
+            "iterations": stack(its, torch.int64),
+            "kkt_residual": stack(kkts, f64),
+            "degenerate": stack(degs, torch.bool),
+            "converged": converged,
+        }
+
+    def extra_repr(self) -> str:
+        return (
+            f"iterations={self.iterations}, mode={self.mode!r}, "
+            f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}"
+        )

@@ -1,0 +1,138 @@
+"""What train.py and eval.py run: Hydra config in, fitted model / results out."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger("twoview")
+
+
+def wandb_offline() -> bool:
+    """Offline unless the user set WANDB_MODE, or an API key without a mode."""
+    mode = os.environ.get("WANDB_MODE")
+    if mode:
+        return mode in ("offline", "dryrun", "disabled")
+    return not os.environ.get("WANDB_API_KEY")
+
+
+if not OmegaConf.has_resolver("twoview_wandb_offline"):
+    OmegaConf.register_new_resolver("twoview_wandb_offline", wandb_offline)
+
+
+def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
+    """Instantiate every ``_target_`` entry of a dict-of-configs group (loggers, callbacks)."""
+    if not cfg:
+        return []
+    return [instantiate(c) for c in cfg.values() if isinstance(c, DictConfig) and "_target_" in c]
+
+
+def _finish_wandb() -> None:
+    wandb = sys.modules.get("wandb")
+    if wandb is not None and getattr(wandb, "run", None) is not None:
+        wandb.finish()
+
+
+def output_dir(cfg: DictConfig) -> Path:
+    path = Path(cfg.paths.output_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def train(cfg: DictConfig) -> float | None:
+    """Fit the configured module, then (optionally) compare all estimators.
+
+    Returns the value of ``cfg.optimized_metric`` after fit, for sweepers.
+    """
+    if "WANDB_MODE" not in os.environ and wandb_offline():
+        os.environ["WANDB_MODE"] = "offline"
+    L.seed_everything(cfg.seed, workers=True)
+    out = output_dir(cfg)
+    OmegaConf.save(cfg, out / "config_resolved.yaml", resolve=True)
+    try:
+        datamodule = instantiate(cfg.data)
+        module = instantiate(cfg.module)
+        trainer: L.Trainer = instantiate(cfg.trainer, logger=_instantiate_group(cfg.get("logger"))
+                                         or False, callbacks=_instantiate_group(cfg.get("callbacks")))
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        metric = trainer.callback_metrics.get(cfg.optimized_metric)
+        value = None if metric is None else float(metric)
+        if trainer.is_global_zero and cfg.final_eval.enabled and not trainer.fast_dev_run:
+            final_evaluation(cfg, _best_checkpoint(trainer), out)
+        return value
+    finally:
+        _finish_wandb()
+
+
+def _best_checkpoint(trainer: L.Trainer) -> str | None:
+    callback = trainer.checkpoint_callback
+    if callback is None:
+        return None
+    for path in (callback.best_model_path, callback.last_model_path):
+        if path and Path(path).exists():
+            return path
+    return None
+
+
+def config_dir() -> Path:
+    """The primary config directory of the running Hydra app (conf/ of the repo)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        for source in HydraConfig.get().runtime.config_sources:
+            if source.provider == "main" and source.schema == "file":
+                return Path(source.path)
+    return Path(__file__).resolve().parents[2] / "conf"
+
+
+def _benchmark_cfg(name: str) -> DictConfig:
+    path = config_dir() / "benchmark" / f"{name}.yaml"
+    if not path.exists():
+        choices = sorted(p.stem for p in path.parent.glob("*.yaml"))
+        raise ValueError(f"unknown benchmark '{name}'; choose from {choices}")
+    return OmegaConf.load(path)
+
+
+def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
+    """Every estimator of ``cfg.final_eval`` on every benchmark, on the same pairs."""
+    from twoview.estimators import build
+    from twoview.evaluation import evaluate, format_table
+
+    results = []
+    for bench_name in cfg.final_eval.benchmarks:
+        dataset = instantiate(_benchmark_cfg(bench_name).dataset)
+        for est_name in cfg.final_eval.estimators:
+            if est_name == "learned" and ckpt is None:
+                log.warning("final_eval: no checkpoint was saved, skipping 'learned'")
+                continue
+            estimator = build(est_name, ckpt=ckpt) if est_name == "learned" else build(est_name)
+            result = evaluate(estimator, dataset, max_pairs=cfg.final_eval.max_pairs,
+                              desc=f"{bench_name}/{est_name}", benchmark=bench_name)
+            result.write_json(out / "final_eval" / bench_name / f"{est_name}.json")
+            results.append(result)
+    table = format_table(results)
+    print("\n" + table)
+    (out / "final_eval" / "table.md").write_text(format_table(results, markdown=True) + "\n")
+    return results
+
+
+def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any]:
+    """eval.py: one estimator on one benchmark; prints the table, writes results.json."""
+    from twoview.evaluation import evaluate, format_table
+
+    estimator = instantiate(cfg.estimator)
+    dataset = instantiate(cfg.benchmark.dataset)
+    result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
+                      progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
+    print("\n" + format_table([result]))
+    path = output_dir(cfg) / "results.json"
+    result.write_json(path)
+    print(f"wrote {path}")
+    return result.to_json_dict()

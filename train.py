@@ -1,0 +1,15 @@
+"""Train a twoview model: python train.py [experiment=NAME] [key=value ...]"""
+
+import hydra
+from omegaconf import DictConfig
+
+from twoview.runner import train
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    return train(cfg)
+
+
+if __name__ == "__main__":
+    main()
