@@ -6,7 +6,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from twoview.runner import evaluate_benchmark
+from twoview.runner import UsageError, evaluate_benchmark
 
 CONF = Path(__file__).resolve().parent / "conf"
 
@@ -25,7 +25,7 @@ def _check_choices(argv: list[str]) -> None:
 def main(cfg: DictConfig) -> None:
     try:
         evaluate_benchmark(cfg)
-    except FileNotFoundError as err:
+    except UsageError as err:
         sys.exit(f"eval.py: {err}")
 
 

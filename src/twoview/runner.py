@@ -12,19 +12,9 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from twoview import wandb_offline
+
 log = logging.getLogger("twoview")
-
-
-def wandb_offline() -> bool:
-    """Offline unless the user set WANDB_MODE, or an API key without a mode."""
-    mode = os.environ.get("WANDB_MODE")
-    if mode:
-        return mode in ("offline", "dryrun", "disabled")
-    return not os.environ.get("WANDB_API_KEY")
-
-
-if not OmegaConf.has_resolver("twoview_wandb_offline"):
-    OmegaConf.register_new_resolver("twoview_wandb_offline", wandb_offline)
 
 
 def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
@@ -123,11 +113,27 @@ def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
     return results
 
 
+class UsageError(Exception):
+    """A user-facing configuration problem, reported by the entry points as one line."""
+
+
+def build_estimator(cfg: DictConfig) -> Any:
+    """``twoview.estimators.build`` from an estimator config, without Hydra's error wrapping."""
+    from twoview.estimators import build
+
+    kwargs = OmegaConf.to_container(cfg, resolve=True)
+    kwargs.pop("_target_", None)
+    try:
+        return build(**kwargs)
+    except (FileNotFoundError, ValueError) as err:
+        raise UsageError(str(err)) from err
+
+
 def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any]:
     """eval.py: one estimator on one benchmark; prints the table, writes results.json."""
     from twoview.evaluation import evaluate, format_table
 
-    estimator = instantiate(cfg.estimator)
+    estimator = build_estimator(cfg.estimator)
     dataset = instantiate(cfg.benchmark.dataset)
     result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
                       progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)

@@ -104,7 +104,7 @@ class IHLSEstimator(Estimator):
     * ``"magsac"``: the pixel-space ``cv2.findFundamentalMat(USAC_MAGSAC)`` F, mapped to
       the normalised frame (T1^-T F T0^-1); IHLS then runs over all matches. F rather than
       E is the natural start because IHLS estimates F. Falls back to ``"lsq"`` when
-      MAGSAC returns nothing (``info["init_used"]``).
+      MAGSAC returns nothing or raises (``info["init_used"]`` says which start was used).
     * ``"gnc"``: eps-continuation (graduated non-convexity). Start from least squares with
       a large eps, where the objective is nearly quadratic, and decrease eps through
       ``eps_schedule`` (values > eps, then eps), warm-starting every stage from the last.
@@ -167,9 +167,12 @@ class IHLSEstimator(Estimator):
         return sorted({e for e in self.eps_schedule if e > self.eps}, reverse=True) + [self.eps]
 
     def _magsac_start(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray | None:
-        F, _ = cv2.findFundamentalMat(
-            x0, x1, cv2.USAC_MAGSAC, self.magsac_threshold_px, self.magsac_prob, 1000
-        )
+        try:
+            F, _ = cv2.findFundamentalMat(
+                x0, x1, cv2.USAC_MAGSAC, self.magsac_threshold_px, self.magsac_prob, 1000
+            )
+        except cv2.error:
+            return None
         if F is None or F.shape != (3, 3) or not np.isfinite(F).all():
             return None
         return F

@@ -43,9 +43,11 @@ class SyntheticDataModule(L.LightningDataModule):
         seed: int = 0,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters(logger=False)
         self.split_kwargs = {"train": _kwargs(train), "val": _kwargs(val),
                              "test": _kwargs(test) if test is not None else None}
+        # plain containers only, so checkpoints load with torch.load(weights_only=True)
+        self.save_hyperparameters({**self.split_kwargs, "batch_size": batch_size,
+                                   "num_workers": num_workers, "seed": seed}, logger=False)
         self.datasets: dict[str, SyntheticTwoView] = {}
 
     def setup(self, stage: str | None = None) -> None:

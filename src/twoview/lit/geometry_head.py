@@ -72,8 +72,6 @@ class GeometryHeadModule(L.LightningModule):
             self.log(f"{stage}/{key}", value, batch_size=size, sync_dist=sync)
         self.log(f"{stage}/solver_iters", out["iterations"].double().mean(), batch_size=size,
                  sync_dist=sync)
-        self.log(f"{stage}/frac_converged", out["converged"].double().mean(), batch_size=size,
-                 sync_dist=sync)
         return total, out
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:

@@ -84,7 +84,7 @@ class GeometryHead(nn.Module):
         solver: IHLSSolver,
         iterations: int = 2,
         mode: Mode = "fundamental",
-        residual_clamp: float = 50.0,
+        residual_clamp: float = 25.0,
         use_tau: bool = True,
     ) -> None:
         super().__init__()
@@ -195,11 +195,10 @@ class GeometryHead(nn.Module):
         c0, c1, T0, T1 = self._frame(x0d, x1d, w, K0, K1)
         c0 = torch.where(m[..., None], c0, zero)
         c1 = torch.where(m[..., None], c1, zero)
-        tau_f = (
-            torch.where(m[..., None], tau.to(f64), zero)
-            if self.use_tau
-            else (torch.zeros_like(tau, dtype=f64))
-        )
+        if self.use_tau:
+            tau_f = torch.where(m[..., None], tau.to(f64), zero)
+        else:  # the "no side features" ablation: same channels, all zero
+            tau_f = torch.zeros_like(tau, dtype=f64)
         base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
 
         gamma = self.g_init(base, m).to(f64) * w

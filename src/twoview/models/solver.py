@@ -113,7 +113,8 @@ class IHLSSolver(nn.Module):
 
     def extra_repr(self) -> str:
         return (
-            f"p={float(self.p):.4g}, eps={float(self.eps):.3g}, max_iters={self.max_iters}, "
+            f"p={float(self.p.detach()):.4g}, eps={float(self.eps.detach()):.3g}, "
+            f"max_iters={self.max_iters}, "
             f"tol={self.tol:g}, backward={self.backward!r}, learn_p={self.learn_p}, "
             f"learn_eps={self.learn_eps}, warm_start={self.warm_start}"
         )

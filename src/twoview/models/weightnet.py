@@ -69,17 +69,33 @@ class ContextNorm(nn.Module):
         return f"eps={self.eps}"
 
 
-class MaskedBatchNorm1d(nn.BatchNorm1d):
+class MaskedBatchNorm1d(nn.Module):
     """BatchNorm1d whose batch statistics come from the valid points only.
 
-    The valid points of the whole batch are gathered to a (K, C) matrix and passed through
-    the standard :class:`torch.nn.BatchNorm1d` (same parameters, buffers and state dict, so
-    ``nn.SyncBatchNorm.convert_sync_batchnorm`` still applies), then scattered back. Padded
-    positions are 0 in the output. With fewer than two valid points in training mode the
-    running statistics are used instead of batch statistics (and not updated).
+    The valid points of the whole batch are gathered to a (K, C) matrix, normalised by a
+    standard inner :class:`torch.nn.BatchNorm1d` (``self.norm``) and scattered back; padded
+    positions are 0 in the output. Because the inner module is a plain BatchNorm1d,
+    ``nn.SyncBatchNorm.convert_sync_batchnorm`` converts it and the masking still applies.
+    With fewer than two valid points in training mode the running statistics are used
+    instead of batch statistics (and are not updated).
+
+    Args:
+        num_features: number C of channels.
+        eps, momentum, affine, track_running_stats: as for :class:`torch.nn.BatchNorm1d`.
     """
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:  # type: ignore[override]
+    def __init__(
+        self,
+        num_features: int,
+        eps: float = 1e-5,
+        momentum: float | None = 0.1,
+        affine: bool = True,
+        track_running_stats: bool = True,
+    ) -> None:
+        super().__init__()
+        self.norm = nn.BatchNorm1d(num_features, eps, momentum, affine, track_running_stats)
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
         """Normalise.
 
         Args:
@@ -93,13 +109,14 @@ class MaskedBatchNorm1d(nn.BatchNorm1d):
         m = mask != 0
         xt = x.transpose(1, 2)  # (B, N, C)
         valid = xt[m]  # (K, C)
+        norm = self.norm
         if self.training and valid.shape[0] < 2:
             y = F.batch_norm(
-                valid, self.running_mean, self.running_var, self.weight, self.bias,
-                False, 0.0, self.eps,
+                valid, norm.running_mean, norm.running_var, norm.weight, norm.bias,
+                norm.running_mean is None, 0.0, norm.eps,
             )  # fmt: skip
         else:
-            y = super().forward(valid)
+            y = norm(valid)
         out = xt.new_zeros(xt.shape).masked_scatter(m[..., None], y)
         return out.transpose(1, 2)
 

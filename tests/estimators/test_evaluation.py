@@ -1,0 +1,119 @@
+"""The benchmark core: evaluate(), BenchmarkResult, JSON round trip, format_table."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from twoview.data import SyntheticTwoView
+from twoview.estimators import Estimator, EstimatorResult, build
+from twoview.evaluation import BenchmarkResult, evaluate, format_table, load_results
+
+SCHEMA = {"benchmark", "estimator", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
+          "failures", "per_pair"}
+
+
+@pytest.fixture(scope="module")
+def tiny() -> SyntheticTwoView:
+    return SyntheticTwoView("synthetic_easy", seed=0, num_pairs=6, num_matches=(100, 200))
+
+
+class AlwaysFails(Estimator):
+    name = "always_fails"
+
+    def _estimate(self, x0, x1, K0, K1, tau):
+        return EstimatorResult.failure("on purpose")
+
+
+def test_evaluate_schema_and_lengths(tiny):
+    res = evaluate(build("magsac_px"), tiny, max_pairs=4, progress=False)
+    assert (res.benchmark, res.estimator, res.n_pairs) == ("synthetic_easy", "magsac_px", 4)
+    d = res.to_json_dict()
+    assert set(d) == SCHEMA
+    assert d["n_pairs"] == len(d["per_pair"]) == 4
+    assert [p["id"] for p in d["per_pair"]] == [f"synthetic_easy/{i:06d}" for i in range(4)]
+    assert all(set(p) == {"id", "err_R", "err_t", "time_s"} for p in d["per_pair"])
+    assert 0.0 <= d["auc@5"] <= d["auc@10"] <= d["auc@20"] <= 1.0
+    assert d["failures"] == 0 and d["median_error"] < 5.0
+    assert res.ms_per_pair > 0
+    json.dumps(d, allow_nan=False)
+
+
+def test_evaluate_batched_matches_unbatched(tiny):
+    est = build("lsq")
+    one = evaluate(est, tiny, progress=False)
+    two = evaluate(est, tiny, batch_size=4, progress=False, benchmark="tiny")
+    assert one.n_pairs == two.n_pairs == len(tiny) and two.benchmark == "tiny"
+    np.testing.assert_allclose(one.errors, two.errors)
+
+
+def test_evaluate_counts_failures(tiny):
+    res = evaluate(AlwaysFails(), tiny, max_pairs=3, progress=False)
+    assert res.failures == 3 and res.auc == {5: 0.0, 10: 0.0, 20: 0.0}
+    assert math.isinf(res.median_error)
+    d = res.to_json_dict()
+    assert d["median_error"] is None and d["per_pair"][0]["err_R"] is None
+
+
+def test_evaluate_rejects_empty(tiny):
+    with pytest.raises(ValueError, match="no pairs"):
+        evaluate(build("lsq"), tiny, max_pairs=0, progress=False)
+    with pytest.raises(ValueError, match="batch_size"):
+        evaluate(build("lsq"), tiny, batch_size=0, progress=False)
+
+
+def _manual() -> BenchmarkResult:
+    return BenchmarkResult("synthetic_hard", "ihls", per_pair=[
+        {"id": "a", "err_R": 1.0, "err_t": 3.0, "time_s": 0.01},
+        {"id": "b", "err_R": math.inf, "err_t": math.inf, "time_s": 0.02},
+        {"id": "c", "err_R": 12.0, "err_t": 0.5, "time_s": 0.03},
+    ])
+
+
+def test_summary_properties():
+    res = _manual()
+    np.testing.assert_allclose(res.errors, [3.0, math.inf, 12.0])
+    assert res.failures == 1 and res.median_error == 12.0
+    assert res.ms_per_pair == pytest.approx(20.0)
+    # AUC of errors {3, 12, inf}: recall 1/3 from 3 degrees on.
+    assert res.auc[5] == pytest.approx((1 / 3) * (2 / 5) + (1 / 6) * (3 / 5))
+
+
+def test_json_round_trip_with_inf(tmp_path):
+    res = _manual()
+    path = res.write_json(tmp_path / "out" / "result.json")
+    text = path.read_text()
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
+    back = load_results(path)
+    assert back.to_json_dict() == res.to_json_dict()
+    assert back.per_pair == res.per_pair and math.isinf(back.per_pair[1]["err_t"])
+    bad = {k: v for k, v in res.to_json_dict().items() if k != "per_pair"}
+    with pytest.raises(ValueError, match="per_pair"):
+        BenchmarkResult.from_json_dict(bad)
+
+
+def test_format_table_rows():
+    ok = BenchmarkResult("synthetic_easy", "magsac", per_pair=[
+        {"id": "a", "err_R": 0.5, "err_t": 0.7, "time_s": 0.005}])
+    results = [_manual(), ok]
+    table = format_table(results)
+    lines = table.splitlines()
+    assert len(lines) == 4 and "AUC@5" in lines[0] and "ms/pair" in lines[0]
+    assert len({len(line) for line in lines}) == 1  # aligned
+    assert lines[2].split()[:2] == ["synthetic_hard", "ihls"]
+    assert lines[3].split()[:2] == ["synthetic_easy", "magsac"]
+    assert lines[3].split()[2] == f"{100 * ok.auc[5]:.2f}"
+    md = format_table(results, markdown=True).splitlines()
+    assert all(line.startswith("| ") and line.endswith(" |") for line in md)
+    assert set(md[1]) <= {"|", "-", ":", " "} and "| ihls " in md[2]
+
+
+@pytest.mark.slow
+def test_ihls_close_to_magsac_on_synthetic_easy():
+    ds = SyntheticTwoView("synthetic_easy", seed=0)
+    results = [evaluate(build(n), ds, max_pairs=100, progress=False) for n in ("magsac", "ihls")]
+    print("\n" + format_table(results))
+    assert results[1].auc[5] >= results[0].auc[5] - 0.05

@@ -1,0 +1,72 @@
+"""train.py and eval.py end to end, in subprocesses (as a user runs them)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCHEMA = {"benchmark", "estimator", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
+          "failures", "per_pair"}
+TINY_DATA = [
+    "data.train.num_pairs=8", "data.val.num_pairs=4", "data.batch_size=4",
+    "data.train.num_matches=[64,96]", "data.train.max_matches=96",
+    "data.val.num_matches=[64,96]", "data.val.max_matches=96",
+]
+
+
+def _run(script: str, *args: str, timeout: int = 240) -> subprocess.CompletedProcess:
+    env = dict(os.environ, WANDB_MODE="offline", HYDRA_FULL_ERROR="0")
+    return subprocess.run([sys.executable, script, *args], cwd=ROOT, env=env, text=True,
+                          capture_output=True, timeout=timeout)
+
+
+def test_train_fast_dev_run(tmp_path: Path) -> None:
+    proc = _run("train.py", "debug=fast", *TINY_DATA, f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "config_resolved.yaml").exists()
+
+
+def test_train_short_fit_saves_checkpoint_and_table(tmp_path: Path) -> None:
+    proc = _run("train.py", *TINY_DATA, "trainer.max_epochs=1", "final_eval.max_pairs=2",
+                "final_eval.benchmarks=[synthetic_easy]", "final_eval.estimators=[lsq,learned]",
+                f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "checkpoints" / "last.ckpt").exists()
+    table = (tmp_path / "final_eval" / "table.md").read_text()
+    assert "learned" in table and "lsq" in table
+    result = json.loads((tmp_path / "final_eval" / "synthetic_easy" / "learned.json").read_text())
+    assert set(result) == SCHEMA and result["n_pairs"] == 2
+
+
+@pytest.mark.parametrize("estimator", ["ransac", "magsac", "magsac_px", "lsq", "ihls"])
+def test_eval_writes_results_json(tmp_path: Path, estimator: str) -> None:
+    proc = _run("eval.py", "benchmark=synthetic_easy", f"estimator={estimator}",
+                "benchmark.max_pairs=3", "progress=false", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "results.json").read_text())
+    assert set(result) == SCHEMA
+    assert result["estimator"] == estimator and result["n_pairs"] == 3
+    assert len(result["per_pair"]) == 3
+    assert set(result["per_pair"][0]) == {"id", "err_R", "err_t", "time_s"}
+    assert 0.0 <= result["auc@5"] <= result["auc@10"] <= result["auc@20"] <= 1.0
+    assert estimator in proc.stdout
+
+
+def test_eval_unknown_estimator_is_one_clear_line() -> None:
+    proc = _run("eval.py", "estimator=nope")
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown estimator 'nope'" in lines[0] and "magsac" in lines[0]
+
+
+def test_eval_missing_checkpoint_is_one_clear_line(tmp_path: Path) -> None:
+    missing = tmp_path / "missing.ckpt"
+    proc = _run("eval.py", "estimator=learned", f"ckpt={missing}", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode != 0
+    assert str(missing) in proc.stderr.strip().splitlines()[-1]
