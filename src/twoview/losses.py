@@ -95,14 +95,22 @@ class TwoViewLoss(nn.Module):
     their value nor their gradient can be NaN, and they contribute exactly 0. If every pair
     is bad the total is a graph-connected 0.
 
+    Optionally (``lambda_cls > 0``, not in the paper, off by default) a binary
+    cross-entropy pulls every weight vector gamma_m towards the ground-truth inlier label
+    of each match, a Sampson distance under the ground-truth F below ``cls_threshold_px``
+    (computed from K and T_0to1, so any dataset works). It speeds up short trainings.
+
     Args:
         lambda_rot: weight of the rotation angle.
         lambda_epi: weight of the epipolar term (paper: 1e-3, with L_epi in pixels^2).
         epi_clamp: per-match clamp on the Sampson distance, pixels.
+        lambda_cls: weight of the auxiliary inlier classification term (0 = off).
+        cls_threshold_px: inlier threshold of that term, pixels.
     """
 
     def __init__(
-        self, lambda_rot: float = 10.0, lambda_epi: float = 1e-3, epi_clamp: float = 50.0
+        self, lambda_rot: float = 10.0, lambda_epi: float = 1e-3, epi_clamp: float = 50.0,
+        lambda_cls: float = 0.0, cls_threshold_px: float = 3.0,
     ) -> None:
         super().__init__()
         if lambda_rot < 0 or lambda_epi < 0:
@@ -111,9 +119,37 @@ class TwoViewLoss(nn.Module):
             )
         if not epi_clamp > 0:
             raise ValueError(f"epi_clamp: must be > 0, got {epi_clamp}")
+        if lambda_cls < 0 or not cls_threshold_px > 0:
+            raise ValueError(f"lambda_cls >= 0 and cls_threshold_px > 0 required, got "
+                             f"{lambda_cls}, {cls_threshold_px}")
         self.lambda_rot = float(lambda_rot)
         self.lambda_epi = float(lambda_epi)
         self.epi_clamp = float(epi_clamp)
+        self.lambda_cls = float(lambda_cls)
+        self.cls_threshold_px = float(cls_threshold_px)
+
+    def classification(
+        self, weights: Sequence[Tensor], batch: Mapping[str, Any], F_gt: Tensor
+    ) -> Tensor:
+        """Mean BCE of the weights against ground-truth inlier labels, scalar float64.
+
+        Args:
+            weights: M+1 (B, N) weights in (0, 1).
+            batch: with ``x0``, ``x1`` (B, N, 2) pixels and ``mask`` (B, N).
+            F_gt: (B, 3, 3) ground-truth fundamental matrices.
+        """
+        x0 = batch["x0"].to(F_gt)
+        x1 = batch["x1"].to(F_gt)
+        mask = batch["mask"].to(F_gt.device) != 0
+        with torch.no_grad():
+            label = (sampson_distance(x0, x1, F_gt) < self.cls_threshold_px).to(F_gt.dtype)
+        n = mask.sum().clamp_min(1)
+        losses = []
+        for gamma in weights:
+            g = gamma.to(F_gt.dtype).clamp(1e-6, 1 - 1e-6)
+            bce = -(label * torch.log(g) + (1 - label) * torch.log1p(-g))
+            losses.append(torch.where(mask, bce, torch.zeros_like(bce)).sum() / n)
+        return torch.stack(losses).mean()
 
     def _check(self, F_list: Sequence[Tensor], batch: Mapping[str, Any], valid: Tensor | None):
         if len(F_list) == 0:
@@ -152,7 +188,8 @@ class TwoViewLoss(nn.Module):
         return ang_t, ang_r, epi
 
     def forward(
-        self, F_list: Sequence[Tensor], batch: Mapping[str, Any], valid: Tensor | None = None
+        self, F_list: Sequence[Tensor], batch: Mapping[str, Any], valid: Tensor | None = None,
+        weights: Sequence[Tensor] | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """Evaluate the loss.
 
@@ -162,6 +199,8 @@ class TwoViewLoss(nn.Module):
                 ``x0_gt``, ``x1_gt`` (B, V, 2) noise-free ground-truth matches in pixels.
             valid: optional (B,) bool, pairs allowed into the loss (e.g. the head's
                 ``converged``); all True when None.
+            weights: the head's M+1 (B, N) weights; needed only when ``lambda_cls > 0``
+                (then ``batch`` also needs ``x0``, ``x1``, ``mask``).
 
         Returns:
             total: scalar, mean of L_twg over the estimates and the good pairs (dtype of F).
@@ -229,4 +268,11 @@ class TwoViewLoss(nn.Module):
         }
         for m in range(len(Fs)):
             logs[f"loss/twg_m{m}"] = per_m[m].detach()
+        if self.lambda_cls > 0:
+            if weights is None:
+                raise ValueError("weights: required when lambda_cls > 0")
+            cls = self.classification(weights, batch, F_gt)
+            total = total + self.lambda_cls * cls
+            logs["loss/cls"] = cls.detach()
+            logs["loss/total"] = total.detach()
         return total.to(F_list[0].dtype), logs

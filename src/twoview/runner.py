@@ -49,8 +49,9 @@ def train(cfg: DictConfig) -> float | None:
     try:
         datamodule = instantiate(cfg.data)
         module = instantiate(cfg.module)
-        trainer: L.Trainer = instantiate(cfg.trainer, logger=_instantiate_group(cfg.get("logger"))
-                                         or False, callbacks=_instantiate_group(cfg.get("callbacks")))
+        loggers = _instantiate_group(cfg.get("logger")) or False
+        callbacks = _instantiate_group(cfg.get("callbacks"))
+        trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers, callbacks=callbacks)
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
         metric = trainer.callback_metrics.get(cfg.optimized_metric)
         value = None if metric is None else float(metric)

@@ -64,7 +64,7 @@ class GeometryHeadModule(L.LightningModule):
 
     def _shared_step(self, batch: dict[str, Any], stage: str) -> tuple[Tensor, dict[str, Any]]:
         out = self(batch)
-        total, logs = self.loss(out["F"], batch, valid=out["converged"])
+        total, logs = self.loss(out["F"], batch, valid=out["converged"], weights=out["weights"])
         size = batch["x0"].shape[0]
         sync = stage != "train"
         self.log(f"{stage}/loss", total, prog_bar=True, batch_size=size, sync_dist=sync)
