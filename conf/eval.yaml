@@ -3,6 +3,7 @@ defaults:
   - _self_
   - benchmark: synthetic_hard
   - estimator: magsac
+  - matcher: sift
   - paths: default
   - hydra: default
   - experiment: null
@@ -12,3 +13,8 @@ seed: 0
 # checkpoint of a trained GeometryHeadModule, needed by estimator=learned
 ckpt: null
 progress: true
+# image benchmarks (scannet1500, megadepth1500): dataset root and index folder
+# (index null: look in root); see data/README.md. Synthetic benchmarks ignore data and matcher.
+data:
+  root: null
+  index: null

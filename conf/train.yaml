@@ -12,7 +12,8 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
-  - experiment: null
+  # the CPU default; pick another with experiment=NAME (or experiment=null)
+  - experiment: synthetic_cpu
   - debug: null
 
 task_name: train

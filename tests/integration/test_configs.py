@@ -10,6 +10,8 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
+import twoview  # noqa: F401  (registers the resolvers the configs use)
+
 CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
@@ -55,7 +57,7 @@ def test_default_train_config_instantiates() -> None:
 
 
 @pytest.mark.parametrize("estimator", [e for e in _options("estimator") if e != "learned"])
-@pytest.mark.parametrize("bench", _options("benchmark"))
+@pytest.mark.parametrize("bench", [b for b in _options("benchmark") if b.startswith("synthetic")])
 def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
     cfg = _compose("eval", [f"estimator={estimator}", f"benchmark={bench}"])
     est = instantiate(cfg.estimator)

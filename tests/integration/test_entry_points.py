@@ -42,6 +42,14 @@ def test_train_short_fit_saves_checkpoint_and_table(tmp_path: Path) -> None:
     assert "learned" in table and "lsq" in table
     result = json.loads((tmp_path / "final_eval" / "synthetic_easy" / "learned.json").read_text())
     assert set(result) == SCHEMA and result["n_pairs"] == 2
+    # the checkpoint drives eval.py's learned estimator
+    ckpt = tmp_path / "checkpoints" / "last.ckpt"
+    eval_dir = tmp_path / "eval"
+    proc = _run("eval.py", "benchmark=synthetic_hard", "estimator=learned", f"ckpt={ckpt}",
+                "benchmark.max_pairs=3", "progress=false", f"hydra.run.dir={eval_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((eval_dir / "results.json").read_text())
+    assert set(result) == SCHEMA and result["estimator"] == "learned" and result["n_pairs"] == 3
 
 
 @pytest.mark.parametrize("estimator", ["ransac", "magsac", "magsac_px", "lsq", "ihls"])
