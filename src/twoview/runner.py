@@ -135,7 +135,12 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any]:
     from twoview.evaluation import evaluate, format_table
 
     estimator = build_estimator(cfg.estimator)
-    dataset = instantiate(cfg.benchmark.dataset)
+    try:
+        dataset = instantiate(cfg.benchmark.dataset)
+    except Exception as err:  # Hydra wraps constructor errors; surface missing data plainly
+        if isinstance(err.__cause__, FileNotFoundError):
+            raise UsageError(str(err.__cause__)) from err
+        raise
     result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
                       progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
     print("\n" + format_table([result]))

@@ -1,6 +1,10 @@
-"""Datasets and collation: the embedded synthetic two-view dataset."""
+"""Datasets and collation: the embedded synthetic two-view dataset, ScanNet and MegaDepth
+image pairs, and :class:`MatchedPairs` (an image-pair dataset run through a matcher)."""
 
 from twoview.data.collate import collate_pairs
+from twoview.data.matched import MatchedPairs
+from twoview.data.megadepth import MegaDepth1500, MegaDepthDataset
+from twoview.data.scannet import ScanNet1500, ScanNetDataset
 from twoview.data.synthetic import (
     SPLIT_CODES,
     SPLITS,
@@ -13,8 +17,13 @@ from twoview.data.synthetic_outliers import OUTLIER_TYPE_NAMES
 
 __all__ = [
     "OUTLIER_TYPE_NAMES",
+    "MatchedPairs",
+    "MegaDepth1500",
+    "MegaDepthDataset",
     "SPLITS",
     "SPLIT_CODES",
+    "ScanNet1500",
+    "ScanNetDataset",
     "SyntheticConfig",
     "SyntheticTwoView",
     "collate_pairs",
