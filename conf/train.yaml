@@ -14,6 +14,7 @@ defaults:
   - hydra: default
   # the CPU default; pick another with experiment=NAME (or experiment=null)
   - experiment: synthetic_cpu
+  - hparams_search: null
   - debug: null
 
 task_name: train

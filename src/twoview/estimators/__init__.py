@@ -4,6 +4,7 @@ Registered names: ``ransac``, ``magsac``, ``magsac_px`` (OpenCV), ``lsq``, ``ihl
 (classic) and ``learned`` (the GeometryHead, ``build("learned", ckpt=PATH)``).
 """
 
+import twoview.estimators.baselines  # noqa: F401  (registers dfe, gradransac)
 from twoview.estimators.base import (
     ESTIMATORS,
     Estimator,

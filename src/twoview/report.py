@@ -1,0 +1,461 @@
+"""Collect the results of runs and multiruns into paper-style tables and plots.
+
+``python -m twoview.report <run or multirun dir> [--out DIR] [--bench FILE ...]`` finds
+every results file under the directory (eval.py's ``results.json`` and train.py's
+``final_eval/<benchmark>/<estimator>.json``, recognised by the
+:mod:`twoview.evaluation` schema), labels each one with the ablation variables of its run
+(read from ``config_resolved.yaml`` and ``.hydra/overrides.yaml``) and writes into ``--out``
+(default ``<dir>/report``):
+
+* ``results.md`` and ``results.tex``: one table per benchmark in the layout of the
+  paper's Tables I/II (category, method, AUC@5/10/20 in %, plus pairs, failures, ms/pair);
+* ``auc_curve.png``: recall vs pose-error threshold (0-30 deg), one subplot per benchmark;
+* ``ablation_p.png``, ``ablation_eps.png``, ``ablation_iters.png``: AUC vs the variable,
+  written only when the variable takes several values across runs;
+* ``implicit_vs_unrolled.png``: memory and time bars from the JSON of
+  ``benchmarks/ihls.py`` / ``benchmarks/train_step.py`` found under the dir or passed with
+  ``--bench``.
+
+Example:
+    >>> paths = write_report("multirun/train/2025-01-01_00-00-00_000000")
+    >>> print(paths["results.md"].read_text())
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from twoview.evaluation import PAIR_KEYS, SCHEMA_KEYS
+
+__all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_latex",
+           "format_markdown", "load_record", "main", "rows_by_benchmark", "write_report"]
+
+ABLATION_VARS: dict[str, str] = {
+    "solver.p": "p", "solver.eps": "eps", "solver.max_iters": "K",
+    "model.iterations": "M", "solver.backward": "backward", "model.use_tau": "tau",
+}
+"""Config keys labelled in the tables, and their short names."""
+
+CATEGORIES: dict[str, tuple[str, ...]] = {
+    "classic": ("ransac", "magsac", "magsac_px", "lsq", "ihls"),
+    "learned": ("learned", "dfe", "gradransac"),
+}
+"""Estimator names of each table category, in table order; others go under "other"."""
+
+_ORDER = [name for names in CATEGORIES.values() for name in names]
+
+
+@dataclass
+class Record:
+    """One results file: its summary, per-pair errors and the run's ablation variables.
+
+    Attributes:
+        path: the results JSON.
+        benchmark: benchmark name.
+        estimator: estimator name.
+        n_pairs: number of evaluated pairs.
+        auc: ``{5: %, 10: %, 20: %}`` AUC in percent.
+        failures: number of failed pairs.
+        errors: (n_pairs,) pose errors max(err_R, err_t) in degrees, inf for failures.
+        ms_per_pair: mean estimator time per pair in milliseconds (nan when no pairs).
+        run_dir: the run directory the file belongs to (None when none was found).
+        variables: ablation variable values of the run, keyed by config key.
+        label: method label of the table row (set by :func:`rows_by_benchmark`).
+    """
+
+    path: Path
+    benchmark: str
+    estimator: str
+    n_pairs: int
+    auc: dict[int, float]
+    failures: int
+    errors: np.ndarray
+    ms_per_pair: float
+    run_dir: Path | None = None
+    variables: dict[str, Any] = field(default_factory=dict)
+    label: str = ""
+
+    @property
+    def category(self) -> str:
+        """Table category of the estimator (classic, learned or other)."""
+        for cat, names in CATEGORIES.items():
+            if self.estimator in names:
+                return cat
+        return "other"
+
+    def fingerprint(self) -> tuple:
+        """What identifies identical results (timings aside), for de-duplication."""
+        return (self.n_pairs, tuple(round(self.auc[t], 9) for t in (5, 10, 20)),
+                tuple(np.round(self.errors, 9).tolist()))
+
+
+def _is_results_candidate(path: Path, data: Any) -> bool:
+    if not isinstance(data, dict):
+        return False
+    if path.name == "results.json" or path.parent.parent.name == "final_eval":
+        return True
+    return "benchmark" in data and "estimator" in data
+
+
+def _is_bench_json(data: Any) -> bool:
+    if not isinstance(data, dict):
+        return False
+    rows = data.get("backward")
+    if isinstance(rows, list) and rows and isinstance(rows[0], dict) and "mode" in rows[0]:
+        return True
+    rows = data.get("rows")
+    return isinstance(rows, list) and bool(rows) and isinstance(rows[0], dict) \
+        and "backward" in rows[0]
+
+
+def _float(x: Any) -> float:
+    return math.inf if x is None else float(x)
+
+
+def load_record(path: str | Path, data: dict[str, Any] | None = None) -> Record:
+    """Read and validate one results JSON.
+
+    Args:
+        path: the file.
+        data: its parsed content, when already read.
+
+    Returns:
+        The record, without run variables.
+
+    Raises:
+        ValueError: naming the file and the field, when a field of the schema is missing.
+    """
+    path = Path(path)
+    if data is None:
+        data = json.loads(path.read_text())
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not a results file (expected a JSON object)")
+    for key in SCHEMA_KEYS:
+        if key not in data:
+            raise ValueError(f"{path}: results file lacks field '{key}'")
+    per_pair = data["per_pair"]
+    if not isinstance(per_pair, list):
+        raise ValueError(f"{path}: field 'per_pair' must be a list")
+    for i, pair in enumerate(per_pair):
+        for key in PAIR_KEYS:
+            if not isinstance(pair, dict) or key not in pair:
+                raise ValueError(f"{path}: per_pair[{i}] lacks field '{key}'")
+    err = np.array([max(_float(p["err_R"]), _float(p["err_t"])) for p in per_pair], float)
+    err = np.where(np.isnan(err), np.inf, err)
+    times = [float(p["time_s"]) for p in per_pair]
+    return Record(
+        path=path, benchmark=str(data["benchmark"]), estimator=str(data["estimator"]),
+        n_pairs=int(data["n_pairs"]), auc={t: 100.0 * float(data[f"auc@{t}"]) for t in (5, 10, 20)},
+        failures=int(data["failures"]), errors=err,
+        ms_per_pair=1000.0 * float(np.mean(times)) if times else math.nan,
+    )
+
+
+def _run_dir(path: Path, root: Path) -> Path | None:
+    """The nearest ancestor of ``path`` (up to ``root``) that holds a run's config."""
+    for parent in path.parents:
+        if (parent / "config_resolved.yaml").exists() or (parent / ".hydra").is_dir():
+            return parent
+        if parent == root:
+            break
+    return None
+
+
+def _lookup(cfg: Any, key: str) -> Any:
+    for part in key.split("."):
+        if not isinstance(cfg, dict) or part not in cfg:
+            return None
+        cfg = cfg[part]
+    return cfg
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def run_variables(run_dir: Path | None) -> dict[str, Any]:
+    """Ablation variables of a run: ``config_resolved.yaml``, then ``.hydra/overrides.yaml``.
+
+    Args:
+        run_dir: the run directory (None: no variables).
+
+    Returns:
+        ``{config key: value}`` for the keys of :data:`ABLATION_VARS` that the run sets.
+    """
+    out: dict[str, Any] = {}
+    if run_dir is None:
+        return out
+    for cfg_path in (run_dir / "config_resolved.yaml", run_dir / ".hydra" / "config.yaml"):
+        if cfg_path.exists():
+            cfg = yaml.safe_load(cfg_path.read_text()) or {}
+            for key in ABLATION_VARS:
+                value = _lookup(cfg, key)
+                if value is not None and not isinstance(value, (dict, list)):
+                    out[key] = value
+            break
+    overrides = run_dir / ".hydra" / "overrides.yaml"
+    if overrides.exists():
+        for item in yaml.safe_load(overrides.read_text()) or []:
+            key, sep, value = str(item).lstrip("+~").partition("=")
+            if sep and key in ABLATION_VARS:
+                out[key] = _parse_value(value)
+    for key, value in out.items():  # YAML reads 1e-6 (no dot) as a string
+        if isinstance(value, str):
+            try:
+                out[key] = float(value) if key != "solver.backward" else value
+            except ValueError:
+                pass
+    return out
+
+
+def collect(root: str | Path, *, exclude: Path | None = None
+            ) -> tuple[list[Record], list[tuple[Path, dict]]]:
+    """Every results file and benchmark JSON under ``root``.
+
+    Args:
+        root: a run or multirun directory.
+        exclude: a directory to skip (the report's own output).
+
+    Returns:
+        ``(records, bench)``: the results, labelled with their run variables, and
+        ``(path, data)`` of each ``benchmarks/ihls.py`` / ``train_step.py`` JSON.
+
+    Raises:
+        FileNotFoundError: when ``root`` is not a directory.
+        ValueError: when a results file lacks a field of the schema.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"not a directory: {root}")
+    records, bench = [], []
+    for path in sorted(root.rglob("*.json")):
+        if exclude is not None and exclude in path.resolve().parents:
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            continue
+        if _is_bench_json(data):
+            bench.append((path, data))
+        elif _is_results_candidate(path, data):
+            record = load_record(path, data)
+            record.run_dir = _run_dir(path, root)
+            record.variables = run_variables(record.run_dir)
+            records.append(record)
+    return records, bench
+
+
+def format_value(key: str, value: Any) -> str:
+    """Short text of an ablation value (``1e-06``, ``0.25``, ``implicit``, ``True``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return str(value)
+    return f"{value:g}"
+
+
+def _sort_key(value: Any) -> tuple:
+    return (0, float(value), "") if isinstance(value, (int, float)) else (1, 0.0, str(value))
+
+
+def rows_by_benchmark(records: Sequence[Record]) -> dict[str, list[Record]]:
+    """Table rows per benchmark: de-duplicated, labelled and in category order.
+
+    Runs of a multirun evaluate the classic estimators again with identical results; those
+    collapse into one row (learned estimators never collapse: with M = 0, say, runs that
+    differ only in solver.p give equal results but are distinct grid points). When several
+    rows keep one estimator name, each label lists the ablation values that differ among
+    them, e.g. ``learned (p=0.25, M=2)``.
+
+    Args:
+        records: as returned by :func:`collect`.
+
+    Returns:
+        ``{benchmark: rows}`` in order of first appearance of the benchmark.
+    """
+    groups: dict[str, dict[str, list[Record]]] = {}
+    for rec in records:
+        group = groups.setdefault(rec.benchmark, {}).setdefault(rec.estimator, [])
+        if rec.category == "learned" or all(
+                rec.fingerprint() != other.fingerprint() for other in group):
+            group.append(rec)
+    out: dict[str, list[Record]] = {}
+    for bench, by_est in groups.items():
+        rows: list[Record] = []
+        names = sorted(by_est, key=lambda n: (_ORDER.index(n) if n in _ORDER else len(_ORDER), n))
+        for name in names:
+            group = by_est[name]
+            keys = [k for k in ABLATION_VARS
+                    if len({format_value(k, r.variables.get(k)) for r in group}) > 1]
+            group.sort(key=lambda r: [_sort_key(r.variables.get(k)) for k in keys])
+            for rec in group:
+                parts = [f"{ABLATION_VARS[k]}={format_value(k, rec.variables.get(k))}"
+                         for k in keys]
+                rec.label = f"{name} ({', '.join(parts)})" if parts else name
+            labels = [r.label for r in group]
+            for rec in group:
+                if labels.count(rec.label) > 1:
+                    run = rec.run_dir.name if rec.run_dir is not None else rec.path.parent.name
+                    rec.label = f"{rec.label} [run {run}]"
+            rows.extend(group)
+        rows.sort(key=lambda r: list(CATEGORIES).index(r.category)
+                  if r.category in CATEGORIES else len(CATEGORIES))
+        out[bench] = rows
+    return out
+
+
+def _num(x: float, spec: str) -> str:
+    return format(x, spec) if math.isfinite(x) else ("inf" if x > 0 else "nan")
+
+
+def _cells(rec: Record) -> list[str]:
+    return [*(f"{rec.auc[t]:.2f}" for t in (5, 10, 20)), str(rec.n_pairs), str(rec.failures),
+            _num(rec.ms_per_pair, ".1f")]
+
+
+def _legend(rows_by: dict[str, list[Record]]) -> str:
+    used = {k for rows in rows_by.values() for r in rows for k in ABLATION_VARS
+            if f"{ABLATION_VARS[k]}=" in r.label}
+    return ", ".join(f"{ABLATION_VARS[k]} = {k}" for k in ABLATION_VARS if k in used)
+
+
+def format_markdown(rows_by: dict[str, list[Record]]) -> str:
+    """The Markdown tables, one block per benchmark (AUC in %)."""
+    header = ["Category", "Method", "AUC@5", "AUC@10", "AUC@20", "pairs", "failures",
+              "ms/pair"]
+    lines = ["# Pose estimation results", ""]
+    legend = _legend(rows_by)
+    if legend:
+        lines += [f"Ablation variables: {legend}.", ""]
+    for bench, rows in rows_by.items():
+        lines += [f"## {bench}", "", "| " + " | ".join(header) + " |",
+                  "| --- | --- | " + " | ".join(["---:"] * (len(header) - 2)) + " |"]
+        previous = None
+        for rec in rows:
+            cat = rec.category if rec.category != previous else ""
+            previous = rec.category
+            lines.append("| " + " | ".join([cat, rec.label, *_cells(rec)]) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+_TEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+                "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+                "^": r"\textasciicircum{}"}
+
+
+def tex_escape(text: str) -> str:
+    """Escape LaTeX special characters."""
+    return "".join(_TEX_ESCAPES.get(c, c) for c in text)
+
+
+def _tex_label(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_:." else "-" for c in text)
+
+
+def format_latex(rows_by: dict[str, list[Record]]) -> str:
+    """The LaTeX tables (booktabs), one ``table`` per benchmark; best AUC bold, second
+    underlined, as in the paper."""
+    out = ["% generated by python -m twoview.report; needs \\usepackage{booktabs}"]
+    for bench, rows in rows_by.items():
+        out += ["\\begin{table}[t]", "\\centering",
+                f"\\caption{{Pose estimation on {tex_escape(bench)}}}",
+                f"\\label{{tab:{_tex_label(bench)}}}",
+                "\\begin{tabular}{llrrrrrr}", "\\toprule",
+                "Category & Method & \\multicolumn{3}{c}{Pose error AUC (\\%) $\\uparrow$}"
+                " & & & \\\\", "\\cmidrule(lr){3-5}",
+                " & & @$5^\\circ$ & @$10^\\circ$ & @$20^\\circ$ & pairs & failures"
+                " & ms/pair \\\\", "\\midrule"]
+        ranks = {}
+        for t in (5, 10, 20):
+            values = sorted({round(r.auc[t], 2) for r in rows}, reverse=True)
+            ranks[t] = values[:2]
+        previous = None
+        for rec in rows:
+            if previous is not None and rec.category != previous:
+                out.append("\\midrule")
+            cat = rec.category if rec.category != previous else ""
+            previous = rec.category
+            cells = _cells(rec)
+            for i, t in enumerate((5, 10, 20)):
+                value = round(rec.auc[t], 2)
+                if len(rows) > 1 and value == ranks[t][0]:
+                    cells[i] = f"\\textbf{{{cells[i]}}}"
+                elif len(rows) > 2 and len(ranks[t]) > 1 and value == ranks[t][1]:
+                    cells[i] = f"\\underline{{{cells[i]}}}"
+            out.append(" & ".join([tex_escape(cat), tex_escape(rec.label), *cells]) + " \\\\")
+        out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
+    return "\n".join(out)
+
+
+def write_report(root: str | Path, out: str | Path | None = None,
+                 bench: Sequence[str | Path] = ()) -> dict[str, Path]:
+    """Collect the results under ``root`` and write the tables and plots.
+
+    Args:
+        root: a run or multirun directory.
+        out: output directory (default ``<root>/report``).
+        bench: extra ``benchmarks/ihls.py`` / ``train_step.py`` JSON files.
+
+    Returns:
+        ``{file name: path}`` of every file written.
+
+    Raises:
+        FileNotFoundError: when ``root`` or a ``bench`` file does not exist.
+        ValueError: when no results file is found, a results file lacks a field, or a
+            ``bench`` file is not a benchmark JSON.
+    """
+    from twoview import report_plots
+
+    root = Path(root)
+    out_dir = Path(out) if out is not None else root / "report"
+    records, bench_data = collect(root, exclude=out_dir.resolve())
+    for path in map(Path, bench):
+        data = json.loads(path.read_text())
+        if not _is_bench_json(data):
+            raise ValueError(f"{path}: not a benchmarks/ihls.py or train_step.py JSON "
+                             "(no 'backward' or 'rows' list)")
+        bench_data.append((path, data))
+    if not records:
+        raise ValueError(f"{root}: no results files (results.json or final_eval/*/*.json)")
+    rows_by = rows_by_benchmark(records)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {"results.md": out_dir / "results.md", "results.tex": out_dir / "results.tex"}
+    written["results.md"].write_text(format_markdown(rows_by))
+    written["results.tex"].write_text(format_latex(rows_by))
+    written.update(report_plots.plot_all(rows_by, bench_data, out_dir))
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit status (errors are printed as one line)."""
+    parser = argparse.ArgumentParser(prog="python -m twoview.report",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("dir", type=Path, help="a run or multirun directory")
+    parser.add_argument("--out", type=Path, default=None, help="default: <dir>/report")
+    parser.add_argument("--bench", type=Path, action="append", default=[],
+                        help="a benchmarks/ihls.py or train_step.py JSON (repeatable)")
+    args = parser.parse_args(argv)
+    try:
+        written = write_report(args.dir, args.out, args.bench)
+    except (ValueError, FileNotFoundError, json.JSONDecodeError, yaml.YAMLError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    for path in written.values():
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
