@@ -13,6 +13,7 @@ from omegaconf import OmegaConf, open_dict
 import twoview  # noqa: F401  (registers the resolvers the configs use)
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
+NEEDS_CKPT = {"learned", "dfe", "gradransac"}
 
 
 def _options(group: str) -> list[str]:
@@ -56,7 +57,7 @@ def test_default_train_config_instantiates() -> None:
         instantiate(cfg.callbacks[name])
 
 
-@pytest.mark.parametrize("estimator", [e for e in _options("estimator") if e != "learned"])
+@pytest.mark.parametrize("estimator", [e for e in _options("estimator") if e not in NEEDS_CKPT])
 @pytest.mark.parametrize("bench", [b for b in _options("benchmark") if b.startswith("synthetic")])
 def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
     cfg = _compose("eval", [f"estimator={estimator}", f"benchmark={bench}"])

@@ -44,5 +44,6 @@ def test_eval_scannet_sample(tmp_path: Path, estimator: str) -> None:
 def test_eval_image_benchmark_without_root_names_the_readme(tmp_path: Path) -> None:
     proc = _eval("benchmark=scannet1500", "progress=false", f"hydra.run.dir={tmp_path}")
     assert proc.returncode != 0
-    assert "FileNotFoundError" in proc.stderr and "data/README.md" in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "data/README.md" in lines[0] and "data.root" in lines[0]
     assert "data.root" in proc.stderr
