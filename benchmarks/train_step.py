@@ -23,17 +23,26 @@ from memory import peak_bytes
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
-def build_module(backward: str, iterations: int, max_iters: int):
-    overrides = [f"solver.backward={backward}", f"model.iterations={iterations}",
-                 f"solver.max_iters={max_iters}"]
+# (label, overrides): the IHLS head with either backward, and DFE (BPTT through 5 steps)
+CASES = {
+    "ihls implicit": ["solver.backward=implicit"],
+    "ihls unrolled": ["solver.backward=unrolled"],
+    "dfe (bptt)": ["model=dfe"],
+}
+
+
+def build_module(overrides: list[str]):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(config_name="train", overrides=overrides)
     return instantiate(cfg.module)
 
 
-def step_case(args, backward: str, batch: dict, device: torch.device) -> dict:
+def step_case(args, label: str, batch: dict, device: torch.device) -> dict:
     torch.manual_seed(0)
-    module = build_module(backward, args.iterations, args.max_iters).to(device).train()
+    overrides = [*CASES[label], f"solver.max_iters={args.max_iters}"]
+    if not label.startswith("dfe"):
+        overrides.append(f"model.iterations={args.iterations}")
+    module = build_module(overrides).to(device).train()
     optimizer = torch.optim.Adam(module.parameters(), lr=1e-4)
     batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
     info = {}
@@ -52,7 +61,7 @@ def step_case(args, backward: str, batch: dict, device: torch.device) -> dict:
     for _ in range(args.repeats):
         timed_call(step, times, device)
     mem = peak_bytes(step, device)
-    return {"backward": backward, "step_ms": 1e3 * float(np.median(times)),
+    return {"backward": label, "step_ms": 1e3 * float(np.median(times)),
             "peak_mib": mem / 2**20, "mean_solver_iters": info["iters"],
             "frac_converged": info["converged"]}
 
@@ -72,7 +81,7 @@ def main() -> None:
         args.batch, args.n, args.repeats = 4, 256, 1
     device = torch.device(args.device)
     batch = synthetic_batch(args.batch, args.n, "train", seed=4)
-    rows = [step_case(args, backward, batch, device) for backward in ("implicit", "unrolled")]
+    rows = [step_case(args, label, batch, device) for label in CASES]
     print_table(f"Train step: B={args.batch}, N={args.n}, M={args.iterations}, "
                 f"max_iters={args.max_iters}", rows)
     report = {"device": str(device), "torch": torch.__version__,
