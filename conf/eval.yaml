@@ -18,3 +18,9 @@ progress: true
 data:
   root: null
   index: null
+
+# one run, many estimators on the same pairs:
+#   python eval.py "compare=[ransac,magsac,ihls,dfe]" +checkpoints.dfe=PATH
+compare: null
+compare_benchmarks: [synthetic_easy, synthetic_hard]
+checkpoints: {}

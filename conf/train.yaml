@@ -30,3 +30,5 @@ final_eval:
   benchmarks: [synthetic_easy, synthetic_hard]
   max_pairs: 200
   estimators: [ransac, magsac, magsac_px, lsq, ihls, learned]
+  # checkpoints of other learned estimators to include, e.g. {dfe: PATH}
+  checkpoints: {}

@@ -92,25 +92,43 @@ def _benchmark_cfg(name: str) -> DictConfig:
 
 
 def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
-    """Every estimator of ``cfg.final_eval`` on every benchmark, on the same pairs."""
+    """Every estimator of ``cfg.final_eval`` on every benchmark, on the same pairs.
+
+    ``learned`` uses this run's checkpoint unless ``final_eval.checkpoints`` names one.
+    """
+    checkpoints = dict(cfg.final_eval.get("checkpoints") or {})
+    if ckpt is not None:
+        checkpoints.setdefault("learned", ckpt)
+    return compare(cfg.final_eval.benchmarks, cfg.final_eval.estimators, checkpoints,
+                   cfg.final_eval.max_pairs, out / "final_eval")
+
+
+def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
+            max_pairs: int | None, out: Path) -> list[Any]:
+    """Run each estimator on each benchmark (the same pairs), write JSONs and a table.
+
+    Estimators that need a checkpoint (learned, dfe, gradransac) take it from
+    ``checkpoints[name]``; without one they are skipped with a warning.
+    """
     from twoview.estimators import build
     from twoview.evaluation import evaluate, format_table
 
+    needs_ckpt = {"learned", "dfe", "gradransac"}
     results = []
-    for bench_name in cfg.final_eval.benchmarks:
+    for bench_name in benchmarks:
         dataset = instantiate(_benchmark_cfg(bench_name).dataset)
-        for est_name in cfg.final_eval.estimators:
-            if est_name == "learned" and ckpt is None:
-                log.warning("final_eval: no checkpoint was saved, skipping 'learned'")
+        for est_name in estimators:
+            if est_name in needs_ckpt and not checkpoints.get(est_name):
+                log.warning("no checkpoint for '%s', skipping it", est_name)
                 continue
-            estimator = build(est_name, ckpt=ckpt) if est_name == "learned" else build(est_name)
-            result = evaluate(estimator, dataset, max_pairs=cfg.final_eval.max_pairs,
+            kwargs = {"ckpt": checkpoints[est_name]} if est_name in needs_ckpt else {}
+            result = evaluate(build(est_name, **kwargs), dataset, max_pairs=max_pairs,
                               desc=f"{bench_name}/{est_name}", benchmark=bench_name)
-            result.write_json(out / "final_eval" / bench_name / f"{est_name}.json")
+            result.write_json(out / bench_name / f"{est_name}.json")
             results.append(result)
-    table = format_table(results)
-    print("\n" + table)
-    (out / "final_eval" / "table.md").write_text(format_table(results, markdown=True) + "\n")
+    print("\n" + format_table(results))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(format_table(results, markdown=True) + "\n")
     return results
 
 
@@ -130,9 +148,20 @@ def build_estimator(cfg: DictConfig) -> Any:
         raise UsageError(str(err)) from err
 
 
-def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any]:
-    """eval.py: one estimator on one benchmark; prints the table, writes results.json."""
+def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
+    """eval.py: one estimator on one benchmark; prints the table, writes results.json.
+
+    With ``compare=[names]`` it runs those estimators on ``compare_benchmarks`` instead,
+    on the same pairs, in one run (checkpoints from ``checkpoints={name: path}``).
+    """
     from twoview.evaluation import evaluate, format_table
+
+    if cfg.get("compare"):
+        checkpoints = dict(cfg.get("checkpoints") or {})
+        if cfg.get("ckpt"):
+            checkpoints.setdefault("learned", cfg.ckpt)
+        return compare(cfg.compare_benchmarks, cfg.compare, checkpoints,
+                       cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare")
 
     estimator = build_estimator(cfg.estimator)
     try:

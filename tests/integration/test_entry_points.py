@@ -78,3 +78,15 @@ def test_eval_missing_checkpoint_is_one_clear_line(tmp_path: Path) -> None:
     proc = _run("eval.py", "estimator=learned", f"ckpt={missing}", f"hydra.run.dir={tmp_path}")
     assert proc.returncode != 0
     assert str(missing) in proc.stderr.strip().splitlines()[-1]
+
+
+def test_eval_compare_runs_estimators_on_the_same_pairs(tmp_path: Path) -> None:
+    proc = _run("eval.py", "compare=[lsq,ihls,learned]", "compare_benchmarks=[synthetic_hard]",
+                "benchmark.max_pairs=2", "progress=false", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = tmp_path / "compare" / "synthetic_hard"
+    ids = [[p["id"] for p in json.loads((out / f"{e}.json").read_text())["per_pair"]]
+           for e in ("lsq", "ihls")]
+    assert ids[0] == ids[1] and len(ids[0]) == 2
+    assert not (out / "learned.json").exists()  # no checkpoint given: skipped, not an error
+    assert "ihls" in (tmp_path / "compare" / "table.md").read_text()
