@@ -30,6 +30,39 @@ def _finish_wandb() -> None:
         wandb.finish()
 
 
+def run_record(cfg: DictConfig) -> dict[str, Any]:
+    """Git commit, seed and a hash of the data configuration, saved next to every result."""
+    import hashlib
+    import json
+    import platform
+    import subprocess
+
+    import torch
+
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
+                                text=True, timeout=10).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "status", "--porcelain"], cwd=repo,
+                                    capture_output=True, text=True, timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = None, None
+    data_cfg = cfg.get("data") if cfg.get("data") is not None else cfg.get("benchmark")
+    data_json = json.dumps(OmegaConf.to_container(data_cfg, resolve=True) if data_cfg else None,
+                           sort_keys=True, default=str)
+    return {"git_commit": commit, "git_dirty": dirty, "seed": cfg.get("seed"),
+            "data_hash": hashlib.sha256(data_json.encode()).hexdigest()[:16],
+            "task": cfg.get("task_name"), "torch": torch.__version__,
+            "python": platform.python_version(), "host": platform.node()}
+
+
+def _save_run_record(cfg: DictConfig, out: Path) -> None:
+    import json
+
+    OmegaConf.save(cfg, out / "config_resolved.yaml", resolve=True)
+    (out / "run_record.json").write_text(json.dumps(run_record(cfg), indent=2) + "\n")
+
+
 def output_dir(cfg: DictConfig) -> Path:
     path = Path(cfg.paths.output_dir)
     path.mkdir(parents=True, exist_ok=True)
@@ -45,7 +78,7 @@ def train(cfg: DictConfig) -> float | None:
         os.environ["WANDB_MODE"] = "offline"
     L.seed_everything(cfg.seed, workers=True)
     out = output_dir(cfg)
-    OmegaConf.save(cfg, out / "config_resolved.yaml", resolve=True)
+    _save_run_record(cfg, out)
     try:
         datamodule = instantiate(cfg.data)
         module = instantiate(cfg.module)
@@ -160,6 +193,7 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
         checkpoints = dict(cfg.get("checkpoints") or {})
         if cfg.get("ckpt"):
             checkpoints.setdefault("learned", cfg.ckpt)
+        _save_run_record(cfg, output_dir(cfg))
         return compare(cfg.compare_benchmarks, cfg.compare, checkpoints,
                        cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare")
 
@@ -174,6 +208,7 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
                       progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
     print("\n" + format_table([result]))
     path = output_dir(cfg) / "results.json"
+    _save_run_record(cfg, output_dir(cfg))
     result.write_json(path)
     print(f"wrote {path}")
     return result.to_json_dict()

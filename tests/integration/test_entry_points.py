@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[2]
 SCHEMA = {"benchmark", "estimator", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
@@ -90,3 +91,22 @@ def test_eval_compare_runs_estimators_on_the_same_pairs(tmp_path: Path) -> None:
     assert ids[0] == ids[1] and len(ids[0]) == 2
     assert not (out / "learned.json").exists()  # no checkpoint given: skipped, not an error
     assert "ihls" in (tmp_path / "compare" / "table.md").read_text()
+
+
+def _last_step(run_dir: Path) -> int:
+    ckpt = torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu",
+                      weights_only=True)
+    return int(ckpt["global_step"])
+
+
+def test_resume_from_last_continues_the_step_count(tmp_path: Path) -> None:
+    common = [*TINY_DATA, "final_eval.enabled=false", f"hydra.run.dir={tmp_path}"]
+    proc = _run("train.py", "trainer.max_epochs=1", *common)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = _last_step(tmp_path)
+    assert first == 2  # 8 pairs / batch 4
+    record = json.loads((tmp_path / "run_record.json").read_text())
+    assert record["seed"] == 0 and len(record["data_hash"]) == 16 and "git_commit" in record
+    proc = _run("train.py", "trainer.max_epochs=2", "ckpt_path=last", *common)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert _last_step(tmp_path) == 2 * first
