@@ -110,3 +110,17 @@ def test_resume_from_last_continues_the_step_count(tmp_path: Path) -> None:
     proc = _run("train.py", "trainer.max_epochs=2", "ckpt_path=last", *common)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert _last_step(tmp_path) == 2 * first
+
+
+def test_ddp_sim_fit_counts_each_val_pair_once(tmp_path: Path) -> None:
+    """2 gloo processes; DistributedSampler pads 5 val pairs to 6, PoseAUC dedups to 5."""
+    data = [a.replace("data.val.num_pairs=4", "data.val.num_pairs=5")
+            .replace("data.batch_size=4", "data.batch_size=2") for a in TINY_DATA]
+    proc = _run("train.py", "trainer=ddp_sim", *data, "trainer.max_epochs=1",
+                "final_eval.enabled=false", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "csv" / "version_0" / "metrics.csv").open()))
+    counts = [float(r["val/n_pairs"]) for r in rows if r.get("val/n_pairs")]
+    assert counts == [5.0]
