@@ -116,12 +116,17 @@ def config_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "conf"
 
 
-def _benchmark_cfg(name: str) -> DictConfig:
+def _benchmark_cfg(name: str, context: DictConfig | None = None) -> DictConfig:
+    """Load conf/benchmark/<name>.yaml; ``${data.*}`` and ``${matcher}`` resolve in context."""
     path = config_dir() / "benchmark" / f"{name}.yaml"
     if not path.exists():
         choices = sorted(p.stem for p in path.parent.glob("*.yaml"))
         raise ValueError(f"unknown benchmark '{name}'; choose from {choices}")
-    return OmegaConf.load(path)
+    root = {"benchmark": OmegaConf.load(path)}
+    for key in ("data", "matcher"):
+        if context is not None and context.get(key) is not None:
+            root[key] = context[key]
+    return OmegaConf.create(root).benchmark
 
 
 def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
@@ -133,11 +138,11 @@ def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
     if ckpt is not None:
         checkpoints.setdefault("learned", ckpt)
     return compare(cfg.final_eval.benchmarks, cfg.final_eval.estimators, checkpoints,
-                   cfg.final_eval.max_pairs, out / "final_eval")
+                   cfg.final_eval.max_pairs, out / "final_eval", context=cfg)
 
 
 def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
-            max_pairs: int | None, out: Path) -> list[Any]:
+            max_pairs: int | None, out: Path, context: DictConfig | None = None) -> list[Any]:
     """Run each estimator on each benchmark (the same pairs), write JSONs and a table.
 
     Estimators that need a checkpoint (learned, dfe, gradransac) take it from
@@ -149,7 +154,7 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     needs_ckpt = {"learned", "dfe", "gradransac"}
     results = []
     for bench_name in benchmarks:
-        dataset = instantiate(_benchmark_cfg(bench_name).dataset)
+        dataset = instantiate(_benchmark_cfg(bench_name, context).dataset)
         for est_name in estimators:
             if est_name in needs_ckpt and not checkpoints.get(est_name):
                 log.warning("no checkpoint for '%s', skipping it", est_name)
@@ -195,7 +200,7 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
             checkpoints.setdefault("learned", cfg.ckpt)
         _save_run_record(cfg, output_dir(cfg))
         return compare(cfg.compare_benchmarks, cfg.compare, checkpoints,
-                       cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare")
+                       cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare", context=cfg)
 
     estimator = build_estimator(cfg.estimator)
     try:

@@ -47,3 +47,15 @@ def test_eval_image_benchmark_without_root_names_the_readme(tmp_path: Path) -> N
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "data/README.md" in lines[0] and "data.root" in lines[0]
     assert "data.root" in proc.stderr
+
+
+@pytest.mark.skipif(not SAMPLE.is_dir(), reason=f"shared ScanNet-1500 sample absent: {SAMPLE}")
+def test_compare_on_scannet_sample(tmp_path: Path) -> None:
+    """compare mode resolves data.root and the matcher inside image benchmarks."""
+    root = os.path.relpath(SAMPLE, ROOT)
+    proc = _eval("compare=[lsq,magsac_px]", "compare_benchmarks=[scannet1500]",
+                 f"data.root={root}", "matcher=sift", "progress=false", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("lsq", "magsac_px"):
+        result = json.loads((tmp_path / "compare" / "scannet1500" / f"{name}.json").read_text())
+        assert result["n_pairs"] == 7 and result["per_pair"][0]["id"] == "scene0711_00_1680_1995"
