@@ -281,28 +281,40 @@ def _iterate_compact(
     idx = torch.arange(batch, device=A.device)
     A_w, At_w, f_w = A, A.transpose(1, 2).contiguous(), f_out.clone()
     half_w, inv_eps_w = ((p - 2.0) * 0.5)[:, None], (1.0 / eps)[:, None]
+    it_w = torch.zeros(batch, dtype=torch.int64, device=A.device)
     running = torch.ones(batch, dtype=torch.bool, device=A.device)  # within the working set
+    all_running = True  # lets the common case skip the masking ops
     for step in range(max_iters + 1):
         gram = _gram_no_grad(A_w, At_w, f_w, half_w, inv_eps_w)
         kkt_w = _relative_kkt(gram, f_w)
-        newly_done = running & ((kkt_w <= tol) | (step == max_iters))
+        if step == max_iters:
+            newly_done = running
+        else:
+            newly_done = kkt_w <= tol if all_running else running & (kkt_w <= tol)
         if bool(newly_done.any()):
             out = idx[newly_done]
             f_out[out], gram_out[out] = f_w[newly_done], gram[newly_done]
-            kkt[out] = kkt_w[newly_done]
+            kkt[out], iterations[out] = kkt_w[newly_done], it_w[newly_done]
             active[out] = kkt_w[newly_done] > tol
             running = running & ~newly_done
             n_running = int(running.sum())
             if n_running == 0:
                 break
+            all_running = False
             if n_running <= 0.75 * running.numel():
                 A_w, At_w, f_w = A_w[running], At_w[running], f_w[running]
                 half_w, inv_eps_w = half_w[running], inv_eps_w[running]
-                gram, idx = gram[running], idx[running]
+                gram, idx, it_w = gram[running], idx[running], it_w[running]
                 running = torch.ones(n_running, dtype=torch.bool, device=A.device)
-        f_new, _ = _u_min(gram)
-        f_w = torch.where(running[:, None], _align(f_new, f_w), f_w)
-        iterations[idx[running]] += 1
+                all_running = True
+        f_new = _u_min(gram)[0]
+        f_new = torch.where((f_new * f_w).sum(-1, keepdim=True) < 0, -f_new, f_new)
+        if all_running:
+            f_w = f_new
+            it_w += 1
+        else:
+            f_w = torch.where(running[:, None], f_new, f_w)
+            it_w += running
     return _finish(f_out, gram_out, iterations, active, kkt)
 
 
