@@ -1,0 +1,252 @@
+"""LoFTR (kornia's implementation) as a :class:`Matcher`, with the 4-channel side features.
+
+Side features ``tau`` per match (the shared layout ``[conf, d_2, d_cos, std]``):
+
+0. coarse confidence: the dual-softmax score of the matched coarse cells (kornia's
+   ``confidence``, above ``coarse_threshold``);
+1. L2 distance ``||f0 - f1||`` of the two matched coarse descriptors. The descriptors are
+   the (N, L, C = 256) outputs of the coarse transformer, exactly what kornia's
+   ``CoarseMatching`` receives, before its ``1 / sqrt(C)`` scaling; they are not
+   unit-normalised, so this channel is not a function of channel 2 alone;
+2. cosine distance ``1 - cos(f0, f1)`` of the same descriptors, in [0, 2];
+3. fine-level std: kornia's ``FineMatching`` stores ``expec_f = [x, y, std]`` with
+   ``std = sum_{x,y} sqrt(clamp(var, 1e-10))`` of the 5x5 fine heatmap, in normalised
+   window units ([-1, 1] over the window): the value is read from there (NOTES).
+
+The coarse descriptors and ``expec_f`` are captured with forward hooks on kornia's
+``coarse_matching`` and ``fine_matching`` sub-modules, registered for one call only, so the
+kornia model runs unmodified and its state dict stays the official one.
+
+Coordinates: pixel ``(u, v)`` in the frame of the reference LoFTR implementation (kornia's
+output as is: a coarse cell sits on pixel ``8 * (col, row)``), the frame the official
+evaluation protocol feeds to the pose estimation. Matches of a pair come in the row-major
+order of their image-0 coarse cell.
+
+Example:
+    >>> m = LoFTRMatcher("outdoor", weights="loftr_outdoor.ckpt")
+    >>> out = m(torch.rand(2, 1, 480, 640), torch.rand(2, 1, 480, 640))
+    >>> out.tau.shape, out.counts()
+    (torch.Size([M, 4]), tensor([m0, m1]))
+"""
+
+from __future__ import annotations
+
+import copy
+import pickle
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from kornia.feature import LoFTR
+from kornia.feature.loftr.loftr import default_cfg
+from torch import Tensor, nn
+
+from twoview.models.matchers.base import TAU_CHANNELS, Matcher, Matches
+
+__all__ = ["LOFTR_CONFIGS", "LoFTRMatcher", "convert_state_dict"]
+
+LOFTR_CONFIGS = ("outdoor", "indoor", "indoor_new")
+"""Accepted ``config`` names. ``outdoor`` (MegaDepth) and ``indoor`` (ScanNet) share the
+architecture of the official checkpoints; ``indoor_new`` is the ScanNet checkpoint retrained
+with the fixed positional encoding (``temp_bug_fix=True``)."""
+
+_PREFIXES = ("matcher.", "loftr.")
+
+
+def convert_state_dict(checkpoint: Mapping[str, Any]) -> dict[str, Tensor]:
+    """Normalise a LoFTR checkpoint to kornia's ``LoFTR.state_dict()`` key layout.
+
+    Args:
+        checkpoint: an official checkpoint ``{'state_dict': {'matcher.<key>': tensor}}``, a
+            kornia state dict ``{'<key>': tensor}``, or a :class:`LoFTRMatcher` state dict
+            (keys prefixed ``loftr.``).
+
+    Returns:
+        dict of kornia keys to tensors (the prefixes ``matcher.`` and ``loftr.`` removed).
+
+    Raises:
+        ValueError: when the checkpoint is not a mapping of names to tensors.
+    """
+    sd = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, Mapping) else None
+    if not isinstance(sd, Mapping):
+        raise ValueError(f"LoFTR checkpoint: expected a state dict (mapping), got {type(sd)}")
+    out: dict[str, Tensor] = {}
+    for key, value in sd.items():
+        if not isinstance(value, Tensor):
+            raise ValueError(f"LoFTR checkpoint: entry {key!r} is {type(value).__name__}, "
+                             "not a tensor")
+        name = str(key)
+        for prefix in _PREFIXES:
+            if name.startswith(prefix):
+                name = name[len(prefix):]
+        out[name] = value
+    return out
+
+
+class LoFTRMatcher(Matcher, nn.Module):
+    """Kornia's LoFTR with configurable coarse threshold and border removal.
+
+    The kornia model is built offline (``LoFTR(pretrained=None)``, random weights, never
+    downloaded) and kept in evaluation mode (:meth:`train` does not switch it: kornia's
+    training branch needs ground-truth supervision). Matching runs under ``torch.no_grad``
+    on the device of the parameters; results come back on the CPU.
+
+    Args:
+        config: ``"outdoor"``, ``"indoor"`` or ``"indoor_new"`` (see :data:`LOFTR_CONFIGS`).
+        coarse_threshold: dual-softmax confidence threshold (kornia keeps ``conf > max(thr, 0)``).
+        border_removal: coarse cells removed at each image border (2; 0 for the ScanNet eval).
+        weights: optional checkpoint path, loaded with :meth:`load_weights`.
+
+    Call with ``(image0, image1, mask0=None, mask1=None)`` (see :class:`Matcher`): images
+    (B, 1, H, W) in [0, 1]; masks (B, H, W) bool, True on valid pixels, the valid region a
+    top-left-aligned rectangle (padding right and bottom, kornia's convention).
+    """
+
+    name = "loftr"
+
+    def __init__(
+        self,
+        config: str = "outdoor",
+        coarse_threshold: float = 0.2,
+        border_removal: int = 2,
+        weights: str | Path | None = None,
+    ) -> None:
+        nn.Module.__init__(self)
+        if config not in LOFTR_CONFIGS:
+            raise ValueError(f"config must be one of {LOFTR_CONFIGS}, got {config!r}")
+        if int(border_removal) < 0:
+            raise ValueError(f"border_removal must be >= 0, got {border_removal}")
+        self.config = config
+        self.coarse_threshold = float(coarse_threshold)
+        self.border_removal = int(border_removal)
+        self.weights = None if weights is None else str(weights)
+        cfg = copy.deepcopy(default_cfg)
+        cfg["match_coarse"]["thr"] = self.coarse_threshold
+        cfg["match_coarse"]["border_rm"] = self.border_removal
+        cfg["coarse"]["temp_bug_fix"] = config == "indoor_new"
+        self.loftr = LoFTR(pretrained=None, config=cfg)
+        self.loftr.eval()
+        if weights is not None:
+            self.load_weights(weights)
+
+    def train(self, mode: bool = True) -> LoFTRMatcher:
+        """Keep the kornia model in evaluation mode whatever ``mode`` (inference only)."""
+        super().train(mode)
+        self.loftr.eval()
+        return self
+
+    @property
+    def device(self) -> torch.device:
+        """Device of the model parameters."""
+        return next(self.loftr.parameters()).device
+
+    def load_weights(self, path: str | Path) -> None:
+        """Load an official LoFTR or a kornia-format checkpoint (strict).
+
+        The file is read with ``torch.load(path, map_location="cpu", weights_only=True)``:
+        pickles holding anything but tensors and plain containers are refused.
+
+        Args:
+            path: checkpoint file, ``{'state_dict': {'matcher.<key>': ...}}`` (official) or a
+                kornia ``LoFTR.state_dict()`` (see :func:`convert_state_dict`).
+
+        Raises:
+            ValueError: when the file is not a weights-only pickle, is not a state dict, or
+                its keys (or shapes) do not match the model; the message lists the missing
+                and unexpected keys.
+        """
+        try:
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError as exc:
+            raise ValueError(
+                f"refusing to load LoFTR checkpoint {str(path)!r}: it is not a weights-only "
+                "file (torch.load(weights_only=True) rejected it; it holds Python objects "
+                f"other than tensors and plain containers): {exc}") from exc
+        sd = convert_state_dict(ckpt)
+        own = self.loftr.state_dict()
+        missing = sorted(set(own) - set(sd))
+        unexpected = sorted(set(sd) - set(own))
+        if missing or unexpected:
+            raise ValueError(f"LoFTR checkpoint {str(path)!r} does not match the model: "
+                             f"missing keys {missing}, unexpected keys {unexpected}")
+        wrong = [f"{k}: {tuple(sd[k].shape)} vs {tuple(v.shape)}" for k, v in own.items()
+                 if tuple(sd[k].shape) != tuple(v.shape)]
+        if wrong:
+            raise ValueError(f"LoFTR checkpoint {str(path)!r}: shape mismatch {wrong}")
+        nn.Module.load_state_dict(self.loftr, sd, strict=True)
+        self.weights = str(path)
+
+    @torch.no_grad()
+    def match_raw(
+        self, image0: Tensor, image1: Tensor, mask0: Tensor | None = None,
+        mask1: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """Run kornia's LoFTR and collect the matched coarse descriptors and fine std.
+
+        Args:
+            image0: (B, 1, H0, W0) float images in [0, 1] (any device; moved to the model's).
+            image1: (B, 1, H1, W1) float images in [0, 1].
+            mask0: optional (B, H0, W0) bool valid-pixel mask of image0.
+            mask1: optional (B, H1, W1) bool valid-pixel mask of image1.
+
+        Returns:
+            dict on the model device with ``kpts0``, ``kpts1`` (M, 2), ``batch_idx`` (M,)
+            int64, ``conf`` (M,), ``desc0``, ``desc1`` (M, C) matched coarse descriptors
+            and ``std`` (M,) fine std.
+        """
+        dev = self.device
+        data: dict[str, Tensor] = {"image0": image0.to(dev), "image1": image1.to(dev)}
+        if mask0 is not None or mask1 is not None:
+            for side, (img, m) in enumerate(((image0, mask0), (image1, mask1))):
+                if m is None:
+                    m = torch.ones(img.shape[0], *img.shape[-2:], dtype=torch.bool)
+                data[f"mask{side}"] = m.to(dev)
+        cache: dict[str, Any] = {}
+
+        def coarse_hook(_mod: nn.Module, args: tuple[Any, ...], _out: Any) -> None:
+            cache["feat_c0"], cache["feat_c1"], cache["data"] = args[0], args[1], args[2]
+
+        def fine_hook(_mod: nn.Module, args: tuple[Any, ...], _out: Any) -> None:
+            cache["expec_f"] = args[2]["expec_f"]
+
+        handles = [self.loftr.coarse_matching.register_forward_hook(coarse_hook),
+                   self.loftr.fine_matching.register_forward_hook(fine_hook)]
+        try:
+            out = self.loftr(data)
+        finally:
+            for h in handles:
+                h.remove()
+        d = cache["data"]
+        b_ids, i_ids, j_ids = d["b_ids"], d["i_ids"], d["j_ids"]
+        return {
+            "kpts0": out["keypoints0"], "kpts1": out["keypoints1"],
+            "batch_idx": out["batch_indexes"].long(), "conf": out["confidence"],
+            "desc0": cache["feat_c0"][b_ids, i_ids], "desc1": cache["feat_c1"][b_ids, j_ids],
+            "std": cache["expec_f"][:, 2],
+        }
+
+    def _match(
+        self, image0: Tensor, image1: Tensor, mask0: Tensor | None, mask1: Tensor | None
+    ) -> Matches:
+        raw = self.match_raw(image0, image1, mask0, mask1)
+        d0, d1 = raw["desc0"].float(), raw["desc1"].float()
+        tau = torch.empty(d0.shape[0], TAU_CHANNELS, dtype=torch.float32, device=d0.device)
+        tau[:, 0] = raw["conf"].float()
+        tau[:, 1] = torch.linalg.vector_norm(d0 - d1, dim=1)
+        tau[:, 2] = 1.0 - F.cosine_similarity(d0, d1, dim=1, eps=1e-12)
+        tau[:, 3] = raw["std"].float()
+        cpu = torch.device("cpu")
+        return Matches(
+            kpts0=raw["kpts0"].to(cpu, torch.float32),
+            kpts1=raw["kpts1"].to(cpu, torch.float32),
+            batch_idx=raw["batch_idx"].to(cpu),
+            tau=tau.to(cpu),
+            batch_size=int(image0.shape[0]),
+        )
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(config={self.config!r}, "
+                f"coarse_threshold={self.coarse_threshold!r}, "
+                f"border_removal={self.border_removal!r}, weights={self.weights!r})")
