@@ -127,7 +127,7 @@ class LoFTRMatcher(Matcher, nn.Module):
         cfg["match_coarse"]["border_rm"] = self.border_removal
         cfg["coarse"]["temp_bug_fix"] = config == "indoor_new"
         self.loftr = LoFTR(pretrained=None, config=cfg)
-        self.loftr.eval()
+        self.eval()
         if weights is not None:
             self.load_weights(weights)
 
