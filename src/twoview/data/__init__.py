@@ -4,6 +4,7 @@ image pairs, and :class:`MatchedPairs` (an image-pair dataset run through a matc
 from twoview.data.collate import collate_pairs
 from twoview.data.matched import MatchedPairs
 from twoview.data.megadepth import MegaDepth1500, MegaDepthDataset
+from twoview.data.rendered import RenderedTwoView
 from twoview.data.scannet import ScanNet1500, ScanNetDataset
 from twoview.data.synthetic import (
     SPLIT_CODES,
@@ -20,6 +21,7 @@ __all__ = [
     "MatchedPairs",
     "MegaDepth1500",
     "MegaDepthDataset",
+    "RenderedTwoView",
     "SPLITS",
     "SPLIT_CODES",
     "ScanNet1500",
