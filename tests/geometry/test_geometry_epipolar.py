@@ -281,3 +281,12 @@ class TestEssentialFundamental:
 def test_float_type_guard() -> None:
     with pytest.raises(TypeError, match="x0: expected a floating-point tensor"):
         design_matrix(torch.zeros(1, 3, 2, dtype=torch.int64), torch.zeros(1, 3, 2))
+
+
+def test_normalize_points_accepts_a_bool_mask() -> None:
+    x = torch.randn(2, 12, 2, dtype=torch.float64) * 100
+    mask = torch.rand(2, 12) > 0.3
+    xb, Tb = normalize_points(x, mask)
+    xf, Tf = normalize_points(x, mask.double())
+    torch.testing.assert_close(Tb, Tf)
+    torch.testing.assert_close(xb, xf)

@@ -51,7 +51,7 @@ def normalize_points(x: Tensor, weights: Tensor | None = None) -> tuple[Tensor, 
 
     Args:
         x: (B, N, 2) points.
-        weights: optional (B, N) non-negative weights.
+        weights: optional (B, N) non-negative weights; a bool mask counts as 0 / 1.
 
     Returns:
         x_n: (B, N, 2) normalised points, with x_n_h = T x_h.
@@ -59,6 +59,8 @@ def normalize_points(x: Tensor, weights: Tensor | None = None) -> tuple[Tensor, 
     """
     items = [("x", x, ("B", "N", 2))]
     if weights is not None:
+        if weights.dtype == torch.bool:
+            weights = weights.to(x.dtype if x.is_floating_point() else torch.float32)
         items.append(("weights", weights, ("B", "N")))
     _check_shapes(*items)
     dtype = _check_float(*[(name, t) for name, t, _ in items])
