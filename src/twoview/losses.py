@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from twoview.geometry import (
     essential_from_fundamental,
     fundamental_from_essential,
+    normalize_keypoints,
     pose_from_essential,
     sampson_distance,
     skew,
@@ -67,12 +68,6 @@ def rotation_angle(R: Tensor, R_gt: Tensor) -> Tensor:
     )
     cos = (Q.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) * 0.5
     return torch.atan2(0.5 * _safe_norm(skew_part), cos)
-
-
-def _k_normalize(x: Tensor, K: Tensor) -> Tensor:
-    """(B, V, 2) pixels -> K^-1 x (B, V, 2), float64."""
-    Kinv = torch.linalg.inv(K.to(torch.float64))
-    return x.to(torch.float64) @ Kinv[:, :2, :2].mT + Kinv[:, None, :2, 2]
 
 
 class TwoViewLoss(nn.Module):
@@ -222,8 +217,8 @@ class TwoViewLoss(nn.Module):
             "R": T[:, :3, :3],
             "t": T[:, :3, 3],
         }
-        gt["x0n"] = _k_normalize(gt["x0"], gt["K0"])
-        gt["x1n"] = _k_normalize(gt["x1"], gt["K1"])
+        gt["x0n"] = normalize_keypoints(gt["x0"], gt["K0"])
+        gt["x1n"] = normalize_keypoints(gt["x1"], gt["K1"])
         # Stand-in for bad pairs: the ground truth itself (finite loss and gradient).
         F_gt = fundamental_from_essential(skew(gt["t"]) @ gt["R"], gt["K0"], gt["K1"])
 
@@ -268,11 +263,20 @@ class TwoViewLoss(nn.Module):
         }
         for m in range(len(Fs)):
             logs[f"loss/twg_m{m}"] = per_m[m].detach()
-        if self.lambda_cls > 0:
-            if weights is None:
-                raise ValueError("weights: required when lambda_cls > 0")
-            cls = self.classification(weights, batch, F_gt)
-            total = total + self.lambda_cls * cls
-            logs["loss/cls"] = cls.detach()
-            logs["loss/total"] = total.detach()
+        total = self.add_classification(total, logs, weights, batch, F_gt)
         return total.to(F_list[0].dtype), logs
+
+    def add_classification(
+        self, total: Tensor, logs: dict[str, Tensor], weights: Sequence[Tensor] | None,
+        batch: Mapping[str, Any], F_gt: Tensor,
+    ) -> Tensor:
+        """total + lambda_cls * BCE when enabled (updates ``logs``); total unchanged if not."""
+        if self.lambda_cls <= 0:
+            return total
+        if weights is None:
+            raise ValueError("weights: required when lambda_cls > 0")
+        cls = self.classification(weights, batch, F_gt)
+        total = total + self.lambda_cls * cls
+        logs["loss/cls"] = cls.detach()
+        logs["loss/total"] = total.detach()
+        return total

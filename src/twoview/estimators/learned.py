@@ -15,16 +15,11 @@ import torch
 from torch import Tensor, nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
-from twoview.geometry import essential_from_fundamental, pose_from_essential
+from twoview.geometry import essential_from_fundamental, normalize_keypoints, pose_from_essential
 
 __all__ = ["LearnedEstimator"]
 
 MODES = ("fundamental", "essential")
-
-
-def _k_normalize(x: Tensor, K: Tensor) -> Tensor:
-    """(B, N, 2) pixels -> ((u - cx) / fx, (v - cy) / fy) with K (B, 3, 3)."""
-    return (x - K[:, None, :2, 2]) / torch.diagonal(K, dim1=-2, dim2=-1)[:, None, :2]
 
 
 class LearnedEstimator(Estimator):
@@ -123,7 +118,8 @@ class LearnedEstimator(Estimator):
         E = torch.where(finite[:, None, None], E, torch.eye(3, dtype=f64, device=dev))
         vote = mask & (w > self.inlier_threshold)
         vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
-        R, t = pose_from_essential(E, _k_normalize(x0, K0), _k_normalize(x1, K1), vote)
+        k0, k1 = normalize_keypoints(x0, K0), normalize_keypoints(x1, K1)
+        R, t = pose_from_essential(E, k0, k1, vote)
         converged = out.get("converged")
         results = []
         for i in range(x0.shape[0]):

@@ -342,11 +342,5 @@ class ExpectedTwoViewLoss(TwoViewLoss):
             "n_bad_pairs": (b - good.sum()).to(f64).detach(),
             "frac_converged": flag.to(f64).mean().detach(),
         }
-        if self.lambda_cls > 0:
-            if weights is None:
-                raise ValueError("weights: required when lambda_cls > 0")
-            cls = self.classification(weights, batch, F_gt)
-            total = total + self.lambda_cls * cls
-            logs["loss/cls"] = cls.detach()
-            logs["loss/total"] = total.detach()
+        total = self.add_classification(total, logs, weights, batch, F_gt)
         return total.to(F_list[0].dtype), logs
