@@ -32,7 +32,7 @@ from twoview.data.synthetic_scene import (
 )
 
 if TYPE_CHECKING:  # pragma: no cover
-    from twoview.data.synthetic import SyntheticConfig
+    from twoview.data.synthetic_config import SyntheticConfig
 
 INLIER = 0
 OUTLIER_UNIFORM = 1

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from twoview.data.synthetic import SyntheticConfig
+    from twoview.data.synthetic_config import SyntheticConfig
 
 
 # --------------------------------------------------------------------------- geometry helpers
