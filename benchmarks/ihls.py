@@ -129,16 +129,21 @@ def bench_throughput(args, device) -> list[dict]:
                  "median_inlier_sampson_px": median_inlier_sampson(batch, torch.from_numpy(F_cv),
                                                                    ok_cv)})
 
-    schedules = {"IHLS (batched, LSQ start)": (args.eps,),
-                 "IHLS (batched, eps continuation)": (1e-2, 1e-3, 1e-4, 1e-5, args.eps)}
-    for name, schedule in schedules.items():
+    # name: (eps schedule, accelerate); every solve uses max_iters=100, tol=1e-8 (the
+    # public default tol) on the relative KKT residual; the timing includes the Hartley
+    # normalisation and the design matrix
+    schedules = {"IHLS (batched, LSQ start)": ((args.eps,), False),
+                 "IHLS (batched, LSQ start, accelerate=True)": ((args.eps,), True),
+                 "IHLS (batched, eps continuation)": ((1e-2, 1e-3, 1e-4, 1e-5, args.eps), False)}
+    for name, (schedule, accelerate) in schedules.items():
         result = {}
 
-        def solve(schedule=schedule, result=result):
+        def solve(schedule=schedule, accelerate=accelerate, result=result):
             A, T0, T1 = normalised_design(batch, device)
             f, iters = None, 0
             for eps in schedule:
-                res = ihls_solve(A, 0.5, eps, f, max_iters=100, tol=1e-8)
+                res = ihls_solve(A, 0.5, eps, f, max_iters=100, tol=1e-8,
+                                 accelerate=accelerate)
                 f, iters = res.f, iters + res.iterations
             result.update(F=denormalise(f, T0, T1), res=res, iters=iters)
 
@@ -159,6 +164,10 @@ def bench_machine_limit(args, device) -> dict:
     iters = 50
     per_iter = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0),
                      args.repeats, device) / (iters + 1)  # + the least-squares start
+    # accelerate=True: each step also evaluates the Anderson candidate (same Gram form)
+    per_iter_acc = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0,
+                                            accelerate=True),
+                         args.repeats, device) / (iters + 1)
     p = torch.full((args.batch,), 0.5, dtype=torch.float64, device=device)
     eps = torch.full((args.batch,), 1e-6, dtype=torch.float64, device=device)
     f = torch.linalg.eigh(A.mT @ A)[1][..., 0]
@@ -168,8 +177,9 @@ def bench_machine_limit(args, device) -> dict:
         torch.linalg.eigh((A * weights[..., None]).mT @ A)
 
     floor_s = timed(floor, max(args.repeats, 20), device)
-    return {"ihls_ms_per_iter": 1e3 * per_iter, "gram_plus_eigh_ms": 1e3 * floor_s,
-            "ratio": per_iter / floor_s}
+    return {"ihls_ms_per_iter": 1e3 * per_iter, "ihls_accel_ms_per_iter": 1e3 * per_iter_acc,
+            "gram_plus_eigh_ms": 1e3 * floor_s, "ratio": per_iter / floor_s,
+            "ratio_accel": per_iter_acc / floor_s}
 
 
 def print_table(title: str, rows: list[dict]) -> None:
@@ -212,11 +222,16 @@ def main() -> None:
     throughput = bench_throughput(args, device)
     print_table(f"Throughput: {args.pairs} pairs of {args.throughput_split}, N={args.n}",
                 throughput)
-    goals["ihls_speedup_vs_magsac"] = throughput[1]["pairs_per_s"] / throughput[0]["pairs_per_s"]
+    magsac, plain, accel = throughput[0], throughput[1], throughput[2]
+    goals["ihls_speedup_vs_magsac"] = plain["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["ihls_accel_speedup_vs_magsac"] = accel["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["ihls_accel_sampson_over_magsac"] = (accel["median_inlier_sampson_px"]
+                                               / magsac["median_inlier_sampson_px"])
 
     limit = bench_machine_limit(args, device)
     print_table(f"Machine limit: B={args.batch}, N={args.n}", [limit])
     goals["per_iter_over_gram_eigh"] = limit["ratio"]
+    goals["per_iter_accel_over_gram_eigh"] = limit["ratio_accel"]
 
     print_table("Goals", [{"metric": "implicit peak K=max / K=min (goal <= 1.1)",
                            "value": goals["implicit_memory_flat"]},
@@ -224,8 +239,16 @@ def main() -> None:
                            "value": goals["unrolled_over_implicit_memory"]},
                           {"metric": "IHLS (LSQ start) pairs/s / MAGSAC++ (goal >= 10)",
                            "value": goals["ihls_speedup_vs_magsac"]},
+                          {"metric": "IHLS (LSQ start, accelerate) pairs/s / MAGSAC++ "
+                                     "(goal >= 10)",
+                           "value": goals["ihls_accel_speedup_vs_magsac"]},
+                          {"metric": "IHLS (accelerate) / MAGSAC++ median inlier Sampson "
+                                     "(goal <= 1.05)",
+                           "value": goals["ihls_accel_sampson_over_magsac"]},
                           {"metric": "IHLS per iteration / (gram + eigh) (goal <= 2)",
-                           "value": goals["per_iter_over_gram_eigh"]}])
+                           "value": goals["per_iter_over_gram_eigh"]},
+                          {"metric": "IHLS accelerate per iteration / (gram + eigh) (goal <= 2)",
+                           "value": limit["ratio_accel"]}])
     report = {"device": str(device), "torch": torch.__version__, "cv2": cv2.__version__,
               "platform": platform.platform(), "threads": torch.get_num_threads(),
               "args": {k: str(v) for k, v in vars(args).items()},

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from twoview.ops._ihls_backward import implicit_vjp, robust_weights
+from twoview.ops._ihls_forward import iterate_compact, relative_kkt, u_min
 
 Backward = Literal["implicit", "unrolled"]
 
@@ -61,6 +62,7 @@ def ihls(
     max_iters: int = 100,
     tol: float = 1e-8,
     backward: Backward = "implicit",
+    accelerate: bool = False,
 ) -> Tensor:
     """Robust homogeneous least squares; returns only the solution. See :func:`ihls_solve`.
 
@@ -72,11 +74,13 @@ def ihls(
         max_iters: maximum number of reweighting steps.
         tol: convergence threshold on the relative KKT residual.
         backward: "implicit" (IFT, memory independent of iterations) or "unrolled" (BPTT).
+        accelerate: safeguarded Anderson acceleration of the iterations (opt-in).
 
     Returns:
         f: (B, d) unit-norm solution, dtype of ``A``.
     """
-    return ihls_solve(A, p, eps, f0, max_iters=max_iters, tol=tol, backward=backward).f
+    return ihls_solve(A, p, eps, f0, max_iters=max_iters, tol=tol, backward=backward,
+                      accelerate=accelerate).f
 
 
 def ihls_solve(
@@ -88,6 +92,7 @@ def ihls_solve(
     max_iters: int = 100,
     tol: float = 1e-8,
     backward: Backward = "implicit",
+    accelerate: bool = False,
 ) -> IHLSResult:
     """Robust homogeneous least squares with per-pair diagnostics.
 
@@ -106,6 +111,13 @@ def ihls_solve(
         tol: a pair stops when ||(I - f f^T) Gamma(f) f|| / trace(Gamma(f)) <= tol.
         backward: "implicit" (implicit function theorem, nothing from the iterations is
             stored) or "unrolled" (autograd through every iteration, the BPTT baseline).
+        accelerate: opt-in safeguarded Anderson acceleration of the reweighting steps,
+            implicit backward only. Once a pair's relative KKT residual is below 1e-5 each
+            step also tries an Anderson extrapolation of the last iterates and keeps it
+            only when its objective is no larger than the plain step's, so the objective
+            still decreases monotonically and the convergence test is unchanged; typically
+            2-3x fewer iterations. In flat, nonconvex regions it may stop at a different
+            stationary point than plain IHLS (see :mod:`twoview.ops._ihls_forward`).
 
     Returns:
         IHLSResult with f (B, d), iterations (B,), converged (B,), kkt_residual (B,),
@@ -113,9 +125,11 @@ def ihls_solve(
 
     Raises:
         ValueError: on wrong shapes, non-finite ``A`` or ``f0``, p outside (0, 2],
-            eps <= 0, or an unknown ``backward``.
+            eps <= 0, an unknown ``backward``, or ``accelerate`` with "unrolled".
     """
     batch, dim = _check_inputs(A, f0, max_iters, tol, backward)
+    if accelerate and backward == "unrolled":
+        raise ValueError("ihls: accelerate=True needs backward='implicit'")
     p_b = _as_batch_param(p, "p", batch, A.device)
     eps_b = _as_batch_param(eps, "eps", batch, A.device)
     if bool((p_b <= 0).any() | (p_b > 2).any()):
@@ -124,12 +138,13 @@ def ihls_solve(
         raise ValueError(f"ihls: eps must be > 0, got {eps_b.detach().cpu().tolist()}")
 
     if backward == "unrolled":
-        f64, diag = _iterate(A.double(), p_b.double(), eps_b.double(), f0, max_iters, tol)
+        f64, diag = _iterate(A.double(), p_b.double(), eps_b.double(), f0, max_iters, tol,
+                             accelerate)
     else:
         with torch.no_grad():
             f64, diag = _iterate(
                 A.detach().double(), p_b.detach().double(), eps_b.detach().double(),
-                f0, max_iters, tol,
+                f0, max_iters, tol, accelerate,
             )
         if torch.is_grad_enabled() and (A.requires_grad or p_b.requires_grad
                                         or eps_b.requires_grad):
@@ -178,12 +193,6 @@ def _as_batch_param(value: float | Tensor, name: str, batch: int, device) -> Ten
     return value
 
 
-def _u_min(gram: Tensor) -> tuple[Tensor, Tensor]:
-    """Eigenvector of the smallest eigenvalue and all eigenvalues of a (B, d, d) SPD matrix."""
-    evals, evecs = torch.linalg.eigh(gram)
-    return evecs[..., 0], evals
-
-
 def _align(f_new: Tensor, f_ref: Tensor) -> Tensor:
     """Flip f_new so that f_new . f_ref >= 0 (keeps the iterates continuous)."""
     sign = torch.where((f_new * f_ref).sum(-1, keepdim=True) < 0, -1.0, 1.0)
@@ -199,7 +208,7 @@ def _canonical_sign(f: Tensor) -> Tensor:
 
 def _initial(A: Tensor, f0: Tensor | None) -> Tensor:
     if f0 is None:
-        return _u_min(A.mT @ A)[0]
+        return u_min(A.mT @ A)[0]
     f = f0.to(A.dtype)
     return f / f.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny)
 
@@ -208,20 +217,6 @@ def _gram(A: Tensor, f: Tensor, p: Tensor, eps: Tensor) -> Tensor:
     """Gamma = A^T diag(w(A f)) A, shape (B, d, d)."""
     weights = robust_weights(torch.einsum("bnd,bd->bn", A, f), p, eps)
     return torch.einsum("bnd,bn,bne->bde", A, weights, A)
-
-
-def _gram_no_grad(A: Tensor, At: Tensor, f: Tensor, half_exp: Tensor, inv_eps: Tensor) -> Tensor:
-    """Same as :func:`_gram` without autograd: in-place weights, A^T kept contiguous.
-
-    About 1.5x faster on the CPU than the einsum form, which matters at ~100 iterations.
-
-    Args:
-        A: (B, N, d). At: (B, d, N) contiguous transpose. f: (B, d).
-        half_exp: (B, 1) = (p - 2) / 2. inv_eps: (B, 1) = 1 / eps.
-    """
-    residual = torch.bmm(f.unsqueeze(1), At)  # (B, 1, N)
-    weights = residual.square_().mul_(inv_eps[:, None]).log1p_().mul_(half_exp[:, None]).exp_()
-    return torch.bmm(At * weights, A)
 
 
 def _finish(
@@ -237,7 +232,8 @@ def _finish(
 
 
 def _iterate(
-    A: Tensor, p: Tensor, eps: Tensor, f0: Tensor | None, max_iters: int, tol: float
+    A: Tensor, p: Tensor, eps: Tensor, f0: Tensor | None, max_iters: int, tol: float,
+    accelerate: bool = False,
 ) -> tuple[Tensor, IHLSResult]:
     """Forward iterations in float64, differentiable (the unrolled mode).
 
@@ -245,7 +241,9 @@ def _iterate(
     """
     if not torch.is_grad_enabled() or not (A.requires_grad or p.requires_grad
                                            or eps.requires_grad):
-        return _iterate_compact(A, p, eps, f0, max_iters, tol)
+        f, gram, iterations, active, kkt = iterate_compact(
+            A, p, eps, _initial(A, f0), max_iters, tol, accelerate)
+        return _finish(f, gram, iterations, active, kkt)
     batch = A.shape[0]
     f = _initial(A, f0)
     iterations = torch.zeros(batch, dtype=torch.int64, device=A.device)
@@ -254,76 +252,14 @@ def _iterate(
     for step in range(max_iters + 1):
         gram = _gram(A, f, p, eps)
         with torch.no_grad():
-            kkt = torch.where(active, _relative_kkt(gram.detach(), f.detach()), kkt)
+            kkt = torch.where(active, relative_kkt(gram.detach(), f.detach()), kkt)
             active = active & (kkt > tol)
             if step == max_iters or not bool(active.any()):
                 break
-        f_new, _ = _u_min(gram)
+        f_new, _ = u_min(gram)
         f = torch.where(active[:, None], _align(f_new, f), f)
         iterations = iterations + active.long()
     return _finish(f, gram, iterations, active, kkt)
-
-
-def _iterate_compact(
-    A: Tensor, p: Tensor, eps: Tensor, f0: Tensor | None, max_iters: int, tol: float
-) -> tuple[Tensor, IHLSResult]:
-    """Forward iterations without autograd, computing only the pairs still running.
-
-    Finished pairs are written out and dropped from the working set once they make up a
-    quarter of it, so a batch costs about its mean iteration count, not its maximum.
-    """
-    batch, _, dim = A.shape
-    f_out = _initial(A, f0)
-    gram_out = torch.zeros(batch, dim, dim, dtype=A.dtype, device=A.device)
-    iterations = torch.zeros(batch, dtype=torch.int64, device=A.device)
-    kkt = torch.full((batch,), float("inf"), dtype=torch.float64, device=A.device)
-    active = torch.ones(batch, dtype=torch.bool, device=A.device)
-    idx = torch.arange(batch, device=A.device)
-    A_w, At_w, f_w = A, A.transpose(1, 2).contiguous(), f_out.clone()
-    half_w, inv_eps_w = ((p - 2.0) * 0.5)[:, None], (1.0 / eps)[:, None]
-    it_w = torch.zeros(batch, dtype=torch.int64, device=A.device)
-    running = torch.ones(batch, dtype=torch.bool, device=A.device)  # within the working set
-    all_running = True  # lets the common case skip the masking ops
-    for step in range(max_iters + 1):
-        gram = _gram_no_grad(A_w, At_w, f_w, half_w, inv_eps_w)
-        kkt_w = _relative_kkt(gram, f_w)
-        if step == max_iters:
-            newly_done = running
-        else:
-            newly_done = kkt_w <= tol if all_running else running & (kkt_w <= tol)
-        if bool(newly_done.any()):
-            out = idx[newly_done]
-            f_out[out], gram_out[out] = f_w[newly_done], gram[newly_done]
-            kkt[out], iterations[out] = kkt_w[newly_done], it_w[newly_done]
-            active[out] = kkt_w[newly_done] > tol
-            running = running & ~newly_done
-            n_running = int(running.sum())
-            if n_running == 0:
-                break
-            all_running = False
-            if n_running <= 0.75 * running.numel():
-                A_w, At_w, f_w = A_w[running], At_w[running], f_w[running]
-                half_w, inv_eps_w = half_w[running], inv_eps_w[running]
-                gram, idx, it_w = gram[running], idx[running], it_w[running]
-                running = torch.ones(n_running, dtype=torch.bool, device=A.device)
-                all_running = True
-        f_new = _u_min(gram)[0]
-        f_new = torch.where((f_new * f_w).sum(-1, keepdim=True) < 0, -f_new, f_new)
-        if all_running:
-            f_w = f_new
-            it_w += 1
-        else:
-            f_w = torch.where(running[:, None], f_new, f_w)
-            it_w += running
-    return _finish(f_out, gram_out, iterations, active, kkt)
-
-
-def _relative_kkt(gram: Tensor, f: Tensor) -> Tensor:
-    """||(I - f f^T) Gamma f|| / trace(Gamma), shape (B,)."""
-    gf = (gram @ f[..., None])[..., 0]
-    tangent = gf - (gf * f).sum(-1, keepdim=True) * f
-    trace = torch.diagonal(gram, dim1=-2, dim2=-1).sum(-1)
-    return tangent.norm(dim=-1) / trace.clamp_min(torch.finfo(torch.float64).tiny)
 
 
 class _ImplicitIHLS(torch.autograd.Function):
