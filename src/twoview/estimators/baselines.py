@@ -55,9 +55,9 @@ def load_head(name: str, ckpt: str | Path | None, head: nn.Module | None,
     path = Path(ckpt)
     if not path.is_file():
         raise FileNotFoundError(f"{name} estimator: checkpoint not found: {path}")
-    from twoview.lit import GeometryHeadModule
+    from twoview.lit.loading import load_head_module
 
-    module = GeometryHeadModule.load_from_checkpoint(str(path), map_location=device)
+    module = load_head_module(path, map_location=device)
     return module.head, dict(getattr(module, "hparams", {}))
 
 

@@ -61,7 +61,7 @@ class LearnedEstimator(Estimator):
         cls, path: str | Path, device: str | torch.device = "cpu", mode: str = "fundamental",
         inlier_threshold: float | None = None,
     ) -> LearnedEstimator:
-        """Load the head of a ``twoview.lit.GeometryHeadModule`` Lightning checkpoint.
+        """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
         Args:
             path: checkpoint file.
@@ -76,9 +76,9 @@ class LearnedEstimator(Estimator):
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"learned estimator: checkpoint not found: {path}")
-        from twoview.lit import GeometryHeadModule
+        from twoview.lit.loading import load_head_module
 
-        module = GeometryHeadModule.load_from_checkpoint(str(path), map_location=device)
+        module = load_head_module(path, map_location=device)
         if inlier_threshold is None:
             inlier_threshold = float(getattr(module, "hparams", {}).get("inlier_threshold", 0.5))
         est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold)

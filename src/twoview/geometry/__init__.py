@@ -20,6 +20,7 @@ from twoview.geometry.pose import (
     pose_from_fundamental,
     relative_pose_error,
 )
+from twoview.geometry.warp import warp_with_depth
 
 __all__ = [
     "design_matrix",
@@ -34,5 +35,6 @@ __all__ = [
     "sampson_distance",
     "skew",
     "symmetric_epipolar_distance",
+    "warp_with_depth",
     "weighted_eight_point",
 ]

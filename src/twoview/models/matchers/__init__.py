@@ -6,6 +6,18 @@ object (``twoview.data.MatchedPairs``) and never import this package.
 
 from twoview.models.matchers.base import TAU_CHANNELS, Matcher, Matches, pad_matches
 from twoview.models.matchers.loftr import LoFTRMatcher
+from twoview.models.matchers.loftr_loss import LoFTRLoss
+from twoview.models.matchers.loftr_supervision import coarse_supervision, fine_supervision
 from twoview.models.matchers.sift import SIFTMatcher
 
-__all__ = ["TAU_CHANNELS", "LoFTRMatcher", "Matcher", "Matches", "SIFTMatcher", "pad_matches"]
+__all__ = [
+    "TAU_CHANNELS",
+    "LoFTRLoss",
+    "LoFTRMatcher",
+    "Matcher",
+    "Matches",
+    "SIFTMatcher",
+    "coarse_supervision",
+    "fine_supervision",
+    "pad_matches",
+]

@@ -41,9 +41,10 @@ import torch
 import torch.nn.functional as F
 from kornia.feature import LoFTR
 from kornia.feature.loftr.loftr import default_cfg
+from kornia.feature.loftr.utils.coarse_matching import compute_max_candidates
 from torch import Tensor, nn
 
-from twoview.models.matchers.base import TAU_CHANNELS, Matcher, Matches
+from twoview.models.matchers.base import Matcher, Matches
 
 __all__ = ["LOFTR_CONFIGS", "LoFTRMatcher", "convert_state_dict"]
 
@@ -60,8 +61,10 @@ def convert_state_dict(checkpoint: Mapping[str, Any]) -> dict[str, Tensor]:
 
     Args:
         checkpoint: an official checkpoint ``{'state_dict': {'matcher.<key>': tensor}}``, a
-            kornia state dict ``{'<key>': tensor}``, or a :class:`LoFTRMatcher` state dict
-            (keys prefixed ``loftr.``).
+            kornia state dict ``{'<key>': tensor}``, a :class:`LoFTRMatcher` state dict
+            (keys prefixed ``loftr.``), or a twoview Lightning checkpoint (MatcherModule /
+            EndToEndModule: ``matcher.loftr.<key>`` next to other sub-modules, e.g.
+            ``head.*``; only the matcher's entries are kept).
 
     Returns:
         dict of kornia keys to tensors (the prefixes ``matcher.`` and ``loftr.`` removed).
@@ -72,6 +75,8 @@ def convert_state_dict(checkpoint: Mapping[str, Any]) -> dict[str, Tensor]:
     sd = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, Mapping) else None
     if not isinstance(sd, Mapping):
         raise ValueError(f"LoFTR checkpoint: expected a state dict (mapping), got {type(sd)}")
+    if any(str(k).startswith("matcher.loftr.") for k in sd):  # a twoview module checkpoint
+        sd = {k: v for k, v in sd.items() if str(k).startswith("matcher.loftr.")}
     out: dict[str, Tensor] = {}
     for key, value in sd.items():
         if not isinstance(value, Tensor):
@@ -85,13 +90,33 @@ def convert_state_dict(checkpoint: Mapping[str, Any]) -> dict[str, Tensor]:
     return out
 
 
+def _side_features(conf: Tensor, desc0: Tensor, desc1: Tensor, std: Tensor) -> Tensor:
+    """(M, 4) float32 ``tau = [conf, ||d0 - d1||, 1 - cos(d0, d1), std]`` (module docstring).
+
+    Args:
+        conf: (M,) coarse confidences; desc0, desc1: (M, C) matched coarse descriptors;
+            std: (M,) fine std. Differentiable in all of them.
+    """
+    d0, d1 = desc0.float(), desc1.float()
+    return torch.stack([
+        conf.float(),
+        torch.linalg.vector_norm(d0 - d1, dim=1),
+        1.0 - F.cosine_similarity(d0, d1, dim=1, eps=1e-12),
+        std.float(),
+    ], dim=1)
+
+
 class LoFTRMatcher(Matcher, nn.Module):
     """Kornia's LoFTR with configurable coarse threshold and border removal.
 
     The kornia model is built offline (``LoFTR(pretrained=None)``, random weights, never
-    downloaded) and kept in evaluation mode (:meth:`train` does not switch it: kornia's
-    training branch needs ground-truth supervision). Matching runs under ``torch.no_grad``
-    on the device of the parameters; results come back on the CPU.
+    downloaded). :meth:`train` switches its backbone and transformers but keeps kornia's
+    matching heads in evaluation mode: their training branch needs ground-truth supervision
+    and runs only inside :meth:`forward_train`. Matching (``__call__``, :meth:`match_raw`)
+    runs under ``torch.no_grad`` on the device of the parameters; results come back on the
+    CPU. :meth:`forward_train` is the differentiable training forward (with
+    :func:`~twoview.models.matchers.loftr_supervision.coarse_supervision` and
+    :class:`~twoview.models.matchers.loftr_loss.LoFTRLoss`).
 
     Args:
         config: ``"outdoor"``, ``"indoor"`` or ``"indoor_new"`` (see :data:`LOFTR_CONFIGS`).
@@ -132,9 +157,19 @@ class LoFTRMatcher(Matcher, nn.Module):
             self.load_weights(weights)
 
     def train(self, mode: bool = True) -> LoFTRMatcher:
-        """Keep the kornia model in evaluation mode whatever ``mode`` (inference only)."""
+        """Set ``mode`` on the backbone and transformers; keep kornia's matching heads in eval.
+
+        ``mode`` reaches every learnable sub-module (BatchNorm statistics update in training
+        mode). kornia's ``coarse_matching`` and ``fine_matching`` stay in evaluation mode, and
+        so does the flag of the kornia ``LoFTR`` container itself: their training branch pads
+        the predictions with ground-truth matches and is entered only inside
+        :meth:`forward_train`, so :meth:`match_raw` never reaches it (in training mode it
+        still differs from evaluation mode through the BatchNorm batch statistics).
+        """
         super().train(mode)
-        self.loftr.eval()
+        self.loftr.training = False
+        self.loftr.coarse_matching.eval()
+        self.loftr.fine_matching.eval()
         return self
 
     @property
@@ -227,16 +262,126 @@ class LoFTRMatcher(Matcher, nn.Module):
             "std": cache["expec_f"][:, 2],
         }
 
+    def forward_train(self, batch: Mapping[str, Any],
+                      supervision: Mapping[str, Any]) -> dict[str, Any]:
+        """Differentiable LoFTR forward with ground-truth padding, for training.
+
+        Runs kornia's stages as ``LoFTR.forward`` does (feature extraction, coarse
+        transformer, coarse matching, fine preprocessing, fine transformer, fine matching),
+        with the ground-truth coarse matches of ``supervision`` in the data dict and the
+        matching heads switched to training mode for the call (restored afterwards), so that
+        kornia samples the predicted coarse matches and pads them with ground-truth ones
+        (``gt_mask``). The backbone and transformers run in the matcher's current mode.
+        When kornia's minimum number of pads (``train_pad_num_gt_min``, 200) is not below
+        its training budget (``train_coarse_percent`` of the candidate cells), as for small
+        images, the minimum is lowered to half the budget for the call.
+
+        Args:
+            batch: ``image0`` (B, 1, H0, W0), ``image1`` (B, 1, H1, W1) in [0, 1], optional
+                ``mask0`` (B, H0, W0), ``mask1`` (B, H1, W1) bool padding masks (kornia's).
+            supervision: :func:`coarse_supervision` of the batch (``spv_*_ids``, ``hw*_c``).
+
+        Returns:
+            dict on the model device: ``conf_matrix`` (B, L0, L1) dual-softmax confidences;
+            ``b_ids``, ``i_ids``, ``j_ids`` (M,) int64 coarse matches (predicted, then
+            ground-truth pads); ``gt_mask`` (M,) bool True on the pads; ``expec_f`` (M, 3)
+            ``[dx, dy, std]`` fine expectation in window units; ``kpts0``, ``kpts1`` (M, 2)
+            pixels (``kpts1`` differentiable through ``expec_f``); ``conf`` (M,)
+            ``conf_matrix[b, i, j]``; ``tau`` (M, 4) float32 side features, defined as in
+            :meth:`_match`; ``hw0_c``, ``hw1_c`` (h, w) coarse grid sizes.
+
+        Raises:
+            ValueError: on malformed images or when the supervision's grid does not match.
+        """
+        lo = self.loftr
+        dev = self.device
+        for key in ("image0", "image1"):
+            img = batch.get(key)
+            if not isinstance(img, Tensor) or img.ndim != 4 or img.shape[1] != 1:
+                shape = tuple(img.shape) if isinstance(img, Tensor) else type(img).__name__
+                raise ValueError(f"batch[{key!r}]: expected shape (B, 1, H, W), got {shape}")
+        image0, image1 = batch["image0"].to(dev), batch["image1"].to(dev)
+        n = image0.shape[0]
+        if image1.shape[0] != n:
+            raise ValueError(f"batch sizes differ: image0 {n}, image1 {image1.shape[0]}")
+        stride_c, stride_f = lo.config["resolution"]
+        if image0.shape[2:] == image1.shape[2:]:
+            both = lo.extract_features(torch.cat([image0, image1], dim=0))
+            feats = [{k: v[:n] for k, v in both.items()}, {k: v[n:] for k, v in both.items()}]
+        else:
+            feats = [lo.extract_features(image0), lo.extract_features(image1)]
+        feat_c0, feat_f0 = feats[0]["coarse"], feats[0]["fine"]
+        feat_c1, feat_f1 = feats[1]["coarse"], feats[1]["fine"]
+        hw0_c, hw1_c = tuple(feat_c0.shape[2:]), tuple(feat_c1.shape[2:])
+        for side, hw in ((0, hw0_c), (1, hw1_c)):
+            if tuple(supervision[f"hw{side}_c"]) != hw:
+                raise ValueError(f"supervision['hw{side}_c'] = {tuple(supervision[f'hw{side}_c'])}"
+                                 f" does not match the coarse grid {hw} of image{side}")
+        data: dict[str, Any] = {
+            "bs": n, "stride_c": stride_c, "stride_f": stride_f, "hw0_c": feat_c0.shape[2:],
+            "hw1_c": feat_c1.shape[2:], "hw0_f": feat_f0.shape[2:], "hw1_f": feat_f1.shape[2:],
+        }
+        for key in ("spv_b_ids", "spv_i_ids", "spv_j_ids"):
+            data[key] = supervision[key].to(dev, torch.int64)
+        feat_c0 = feat_c0.permute(0, 2, 3, 1).flatten(1, 2).contiguous()
+        feat_c1 = feat_c1.permute(0, 2, 3, 1).flatten(1, 2).contiguous()
+        masks_c: list[Tensor | None] = [None, None]
+        if batch.get("mask0") is not None or batch.get("mask1") is not None:
+            for side, (img, hw) in enumerate(((image0, hw0_c), (image1, hw1_c))):
+                m = batch.get(f"mask{side}")
+                if m is None:
+                    m = torch.ones(n, *img.shape[2:], dtype=torch.bool, device=dev)
+                m = m.to(dev)[..., ::stride_c, ::stride_c]
+                masks_c[side] = m.flatten(-2)
+                data[f"mask{side}"] = m.reshape(n, *hw).bool()
+        feat_c0, feat_c1 = lo.loftr_coarse(feat_c0, feat_c1, masks_c[0], masks_c[1])
+
+        cm, fm = lo.coarse_matching, lo.fine_matching
+        saved = (cm.training, fm.training, cm.train_pad_num_gt_min)
+        if "mask0" in data:
+            candidates = int(compute_max_candidates(data["mask0"], data["mask1"]))
+        else:
+            candidates = n * max(feat_c0.shape[1], feat_c1.shape[1])
+        budget = int(candidates * cm.train_coarse_percent)
+        if budget < 1:
+            raise ValueError(f"images too small for LoFTR training: {candidates} candidates")
+        try:
+            cm.train()
+            fm.train()
+            if cm.train_pad_num_gt_min >= budget:
+                cm.train_pad_num_gt_min = budget // 2
+            cm(feat_c0, feat_c1, data, mask_c0=masks_c[0], mask_c1=masks_c[1])
+            ff0, ff1 = lo.fine_preprocess(feat_f0, feat_f1, feat_c0, feat_c1, data)
+            if ff0.shape[0] != 0:
+                ff0, ff1 = lo.loftr_fine(ff0, ff1)
+            fm(ff0, ff1, data)
+        finally:
+            cm.train(saved[0])
+            fm.train(saved[1])
+            cm.train_pad_num_gt_min = saved[2]
+
+        b_ids, i_ids, j_ids = data["b_ids"], data["i_ids"], data["j_ids"]
+        expec_f = data["expec_f"]
+        conf = data["conf_matrix"][b_ids, i_ids, j_ids]
+        w0, w1 = hw0_c[1], hw1_c[1]
+        cell0 = torch.stack([i_ids % w0, i_ids // w0], dim=1).to(expec_f.dtype)
+        cell1 = torch.stack([j_ids % w1, j_ids // w1], dim=1).to(expec_f.dtype)
+        radius = data["W"] // 2
+        kpts1 = cell1 * stride_c + expec_f[:, :2] * (radius * stride_f)
+        return {
+            "conf_matrix": data["conf_matrix"], "b_ids": b_ids, "i_ids": i_ids, "j_ids": j_ids,
+            "gt_mask": data["gt_mask"], "expec_f": expec_f, "kpts0": cell0 * stride_c,
+            "kpts1": kpts1, "conf": conf,
+            "tau": _side_features(conf, feat_c0[b_ids, i_ids], feat_c1[b_ids, j_ids],
+                                  expec_f[:, 2]),
+            "hw0_c": hw0_c, "hw1_c": hw1_c,
+        }
+
     def _match(
         self, image0: Tensor, image1: Tensor, mask0: Tensor | None, mask1: Tensor | None
     ) -> Matches:
         raw = self.match_raw(image0, image1, mask0, mask1)
-        d0, d1 = raw["desc0"].float(), raw["desc1"].float()
-        tau = torch.empty(d0.shape[0], TAU_CHANNELS, dtype=torch.float32, device=d0.device)
-        tau[:, 0] = raw["conf"].float()
-        tau[:, 1] = torch.linalg.vector_norm(d0 - d1, dim=1)
-        tau[:, 2] = 1.0 - F.cosine_similarity(d0, d1, dim=1, eps=1e-12)
-        tau[:, 3] = raw["std"].float()
+        tau = _side_features(raw["conf"], raw["desc0"], raw["desc1"], raw["std"])
         cpu = torch.device("cpu")
         return Matches(
             kpts0=raw["kpts0"].to(cpu, torch.float32),

@@ -1,0 +1,267 @@
+"""LightningModule for the full pipeline: LoFTR matches -> geometry head, trained jointly."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+from torch import Tensor
+
+from twoview.geometry import pose_from_fundamental, relative_pose_error
+from twoview.lit.common import match_precision, optimizer_with_warmup, plain
+from twoview.metrics import PoseAUC
+from twoview.models.matchers.loftr_supervision import coarse_supervision
+
+MIN_MATCHES = 8
+
+
+def pad_differentiable(
+    kpts0: Tensor, kpts1: Tensor, tau: Tensor, batch_idx: Tensor, batch_size: int,
+    max_matches: int,
+) -> dict[str, Tensor]:
+    """Scatter flat matches into (B, N, .) padded tensors, keeping the autograd graph.
+
+    A pair with more than ``max_matches`` keeps its most confident ones (``tau[:, 0]``).
+    N = max(min(largest count, max_matches), 8), so the head always gets N >= 8 rows.
+
+    Args:
+        kpts0, kpts1: (M, 2) pixel matches; tau: (M, 4); batch_idx: (M,) int64.
+        batch_size: B.
+        max_matches: cap on N.
+
+    Returns:
+        ``x0``, ``x1`` (B, N, 2), ``tau`` (B, N, 4), ``mask`` (B, N) bool and
+        ``num_matches`` (B,) int64 (before the cap), on the device of ``kpts0``.
+    """
+    dev = kpts0.device
+    counts = torch.bincount(batch_idx, minlength=batch_size)
+    # rank of each match inside its pair by decreasing confidence
+    order = torch.argsort(tau[:, 0].detach(), descending=True, stable=True)
+    order = order[torch.argsort(batch_idx[order], stable=True)]
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(order.numel(), device=dev) - starts[batch_idx[order]]
+    keep = rank < max_matches
+    n = max(min(int(counts.max()) if counts.numel() else 0, max_matches), MIN_MATCHES)
+    b, r = batch_idx[keep], rank[keep]
+    out: dict[str, Tensor] = {}
+    for key, value in (("x0", kpts0), ("x1", kpts1), ("tau", tau)):
+        pad = value.new_zeros(batch_size, n, value.shape[-1])
+        out[key] = pad.index_put((b, r), value[keep])
+    mask = torch.zeros(batch_size, n, dtype=torch.bool, device=dev)
+    out["mask"] = mask.index_put((b, r), torch.ones_like(b, dtype=torch.bool))
+    out["num_matches"] = counts
+    return out
+
+
+def head_state_dict(path: str) -> dict[str, Tensor]:
+    """The ``head.*`` weights of a GeometryHeadModule / EndToEndModule checkpoint.
+
+    Raises:
+        FileNotFoundError: no such file; ValueError: the checkpoint holds no head weights.
+    """
+    import os
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"head_weights: checkpoint not found: {path}")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = state.get("state_dict", state)
+    head = {k[len("head."):]: v for k, v in state.items() if k.startswith("head.")}
+    if not head:
+        raise ValueError(f"head_weights: {path} holds no 'head.*' weights")
+    return head
+
+
+class EndToEndModule(L.LightningModule):
+    """Matcher + geometry head: L = mean_m L_twg(F_m) + lambda * L_match.
+
+    ``freeze_matcher=True`` is ``stage=head``: the matcher runs in inference mode without
+    gradients and only the head trains (L_match is not computed). Otherwise
+    (``stage=end2end``) the predicted coarse matches of LoFTR's training forward (the GT
+    padding removed) feed the head with their differentiable fine keypoints and tau, and
+    the matcher gets both the pose gradient and lambda * L_match.
+
+    Logged: ``train/loss``, the L_twg parts, ``loss_match`` parts, ``val/auc@{5,10,20}``
+    (PoseAUC, DDP-deduplicated), ``val/precision`` and ``val/num_matches``, the mean solver
+    iterations and the fraction of pairs converged.
+
+    Args:
+        matcher: config of a :class:`twoview.models.matchers.LoFTRMatcher`.
+        model: config of a :class:`twoview.models.GeometryHead`.
+        loss: config of a :class:`twoview.losses.TwoViewLoss`.
+        match_loss: config of a :class:`twoview.models.matchers.LoFTRLoss`.
+        lambda_match: lambda (paper: 1).
+        freeze_matcher: train the head only.
+        lr: Adam learning rate (paper: 1e-4 head, 1e-5 end-to-end).
+        weight_decay: Adam weight decay.
+        warmup_steps: linear warm-up length in optimizer steps.
+        max_matches: cap on the matches per pair fed to the head.
+        inlier_threshold: final weights above this vote in the cheirality check at eval.
+        epipolar_threshold: match-precision threshold (see MatcherModule).
+        matcher_weights: optional checkpoint loaded into the matcher at construction (an
+            official LoFTR checkpoint or a MatcherModule checkpoint).
+        head_weights: optional GeometryHeadModule / EndToEndModule checkpoint whose
+            ``head.*`` weights initialise the head (stage 3 starts from stage 2).
+        depth_tol: relative depth-consistency tolerance of the coarse supervision.
+    """
+
+    def __init__(
+        self,
+        matcher: dict | DictConfig,
+        model: dict | DictConfig,
+        loss: dict | DictConfig,
+        match_loss: dict | DictConfig,
+        lambda_match: float = 1.0,
+        freeze_matcher: bool = False,
+        lr: float = 1e-5,
+        weight_decay: float = 0.0,
+        warmup_steps: int = 0,
+        max_matches: int = 2048,
+        inlier_threshold: float = 0.5,
+        epipolar_threshold: float = 5e-4,
+        matcher_weights: str | None = None,
+        head_weights: str | None = None,
+        depth_tol: float = 0.2,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters({
+            "matcher": plain(matcher), "model": plain(model), "loss": plain(loss),
+            "match_loss": plain(match_loss), "lambda_match": lambda_match,
+            "freeze_matcher": freeze_matcher, "lr": lr, "weight_decay": weight_decay,
+            "warmup_steps": warmup_steps, "max_matches": max_matches,
+            "inlier_threshold": inlier_threshold, "epipolar_threshold": epipolar_threshold,
+            "matcher_weights": matcher_weights, "head_weights": head_weights,
+            "depth_tol": depth_tol,
+        })
+        self.matcher = instantiate(self.hparams.matcher)
+        if matcher_weights:
+            self.matcher.load_weights(matcher_weights)
+        self.head = instantiate(self.hparams.model)
+        if head_weights:
+            self.head.load_state_dict(head_state_dict(head_weights), strict=True)
+        self.loss = instantiate(self.hparams.loss)
+        self.match_loss = instantiate(self.hparams.match_loss)
+        if freeze_matcher:
+            self.matcher.requires_grad_(False)
+        self.val_auc = PoseAUC()
+        self.test_auc = PoseAUC()
+
+    def train(self, mode: bool = True) -> EndToEndModule:
+        super().train(mode)
+        if self.hparams.freeze_matcher:
+            self.matcher.eval()
+        return self
+
+    # ------------------------------------------------------------------ matching
+    def infer_matches(self, batch: dict[str, Any]) -> dict[str, Tensor]:
+        """Inference matches (no gradient), padded (B, N, .) on the batch device."""
+        with torch.no_grad():
+            m = self.matcher(batch["image0"], batch["image1"], batch.get("mask0"),
+                             batch.get("mask1"))
+        dev = batch["K0"].device
+        return pad_differentiable(m.kpts0.to(dev), m.kpts1.to(dev), m.tau.to(dev),
+                                  m.batch_idx.to(dev), m.batch_size, self.hparams.max_matches)
+
+    def train_matches(self, batch: dict[str, Any]) -> tuple[dict[str, Tensor], Tensor,
+                                                            dict[str, Tensor]]:
+        """Differentiable predicted matches, L_match and its logs (training forward)."""
+        spv = coarse_supervision(batch, depth_tol=self.hparams.depth_tol)
+        out = self.matcher.forward_train(batch, spv)
+        loss_match, logs = self.match_loss(out, spv)
+        pred = ~out["gt_mask"]
+        padded = pad_differentiable(out["kpts0"][pred], out["kpts1"][pred], out["tau"][pred],
+                                    out["b_ids"][pred], batch["image0"].shape[0],
+                                    self.hparams.max_matches)
+        return padded, loss_match, logs
+
+    # ------------------------------------------------------------------ steps
+    def _head(self, batch: dict[str, Any], matches: dict[str, Tensor]) -> dict[str, Any]:
+        return self.head(matches["x0"], matches["x1"], matches["tau"], matches["mask"],
+                         batch["K0"], batch["K1"])
+
+    def _log_dict(self, stage: str, logs: dict[str, Tensor], size: int) -> None:
+        for key, value in logs.items():
+            self.log(f"{stage}/{key}", value, batch_size=size, sync_dist=stage != "train")
+
+    def _twg(self, batch: dict[str, Any], matches: dict[str, Tensor], out: dict[str, Any]
+             ) -> tuple[Tensor, dict[str, Tensor]]:
+        valid = out["converged"] & (matches["mask"].sum(-1) >= MIN_MATCHES)
+        # the matches stand in for the batch's x0 / x1 / mask (read by the optional BCE term)
+        return self.loss(out["F"], {**batch, **matches}, valid=valid, weights=out["weights"])
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        size = batch["image0"].shape[0]
+        if self.hparams.freeze_matcher:
+            matches, loss_match, match_logs = self.infer_matches(batch), None, {}
+        else:
+            matches, loss_match, match_logs = self.train_matches(batch)
+        out = self._head(batch, matches)
+        total, logs = self._twg(batch, matches, out)
+        if loss_match is not None:
+            total = total + self.hparams.lambda_match * loss_match.to(total.dtype)
+            logs["loss_match"] = loss_match.detach()
+        self.log("train/loss", total, prog_bar=True, batch_size=size)
+        self._log_dict("train", {**logs, **{f"match/{k}": v for k, v in match_logs.items()}},
+                       size)
+        self.log("train/num_matches", matches["num_matches"].double().mean(), batch_size=size)
+        self.log("train/solver_iters", out["iterations"].double().mean(), batch_size=size)
+        return total
+
+    @torch.no_grad()
+    def pose_errors(self, batch: dict[str, Any], matches: dict[str, Tensor],
+                    out: dict[str, Any]) -> tuple[Tensor, Tensor]:
+        """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
+        F = out["F"][-1]
+        mask = matches["mask"]
+        vote = mask & (out["weights"][-1] > self.hparams.inlier_threshold)
+        vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
+        R, t = pose_from_fundamental(F, batch["K0"], batch["K1"], matches["x0"],
+                                     matches["x1"], vote)
+        T = batch["T_0to1"].double()
+        err_R, err_t = relative_pose_error(R.double(), t.double(), T[:, :3, :3], T[:, :3, 3])
+        bad = ~torch.isfinite(F).flatten(1).all(-1) | (mask.sum(-1) < MIN_MATCHES)
+        inf = torch.full_like(err_R, float("inf"))
+        return torch.where(bad, inf, err_R), torch.where(bad, inf, err_t)
+
+    def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
+        size = batch["image0"].shape[0]
+        matches = self.infer_matches(batch)
+        out = self._head(batch, matches)
+        total, logs = self._twg(batch, matches, out)
+        self.log(f"{stage}/loss", total, prog_bar=True, batch_size=size, sync_dist=True)
+        self._log_dict(stage, logs, size)
+        precision, counts = match_precision(matches["x0"], matches["x1"], matches["mask"],
+                                            batch, self.hparams.epipolar_threshold)
+        self.log(f"{stage}/precision", precision.mean(), batch_size=size, sync_dist=True)
+        self.log(f"{stage}/num_matches", counts.double().mean(), batch_size=size,
+                 sync_dist=True)
+        err_R, err_t = self.pose_errors(batch, matches, out)
+        metric.update(err_R, err_t, list(batch["pair_id"]))
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, "val", self.val_auc)
+
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, "test", self.test_auc)
+
+    def _log_auc(self, stage: str, metric: PoseAUC) -> None:
+        for key, value in metric.compute().items():
+            self.log(f"{stage}/{key}", value.double(), prog_bar=key == "auc@5", sync_dist=False,
+                     rank_zero_only=False)
+        metric.reset()
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_auc.update_count:
+            self._log_auc("val", self.val_auc)
+
+    def on_test_epoch_end(self) -> None:
+        if self.test_auc.update_count:
+            self._log_auc("test", self.test_auc)
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        params = [p for p in self.parameters() if p.requires_grad]
+        return optimizer_with_warmup(params, "adam", self.hparams.lr, self.hparams.weight_decay,
+                                     self.hparams.warmup_steps)
