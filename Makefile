@@ -8,7 +8,7 @@ PYTEST_ARGS ?= -m "not slow"
 
 install:
 	$(PYTHON) -m pip install --quiet "$(TORCH_SPEC)"
-	$(PYTHON) -m pip install --quiet -e ".[dev]"
+	$(PYTHON) -m pip install --quiet -e ".[dev,slurm]"
 
 train: install
 	$(PYTHON) train.py

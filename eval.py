@@ -5,6 +5,7 @@ from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
+from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from twoview.runner import UsageError, evaluate_benchmark
 
@@ -27,6 +28,9 @@ def main(cfg: DictConfig) -> None:
         evaluate_benchmark(cfg)
     except UsageError as err:
         sys.exit(f"eval.py: {err}")
+    except (MissingMandatoryValue, InterpolationToMissingValueError) as err:
+        sys.exit(f"eval.py: a required setting is missing ({str(err).splitlines()[0]}); set it on the command "
+                 "line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,16 @@ defaults:
   - benchmark: synthetic_hard
   - estimator: magsac
   - matcher: sift
+  - data: paths
+  # training-side groups, unused here, so that one experiment file serves both train.py and
+  # eval.py (python eval.py experiment=megadepth_ihls ckpt=PATH)
+  - solver: null
+  - model: null
+  - loss: null
+  - match_loss: null
+  - module: null
+  - trainer: null
+  - stage: null
   - paths: default
   - hydra: default
   - experiment: null
@@ -13,11 +23,8 @@ seed: 0
 # checkpoint of a trained GeometryHeadModule, needed by estimator=learned
 ckpt: null
 progress: true
-# image benchmarks (scannet1500, megadepth1500): dataset root and index folder
-# (index null: look in root); see data/README.md. Synthetic benchmarks ignore data and matcher.
-data:
-  root: null
-  index: null
+# image benchmarks (scannet1500, megadepth1500): data.root and data.index (conf/data/paths);
+# see data/README.md. Synthetic benchmarks ignore data and matcher.
 
 # one run, many estimators on the same pairs:
 #   python eval.py "compare=[ransac,magsac,ihls,dfe]" +checkpoints.dfe=PATH

@@ -6,12 +6,19 @@ defaults:
   - solver: ihls
   - model: ihls_head
   - loss: twg
+  - match_loss: loftr
+  - matcher: null
   - module: geometry_head
   - trainer: cpu
   - logger: csv
   - callbacks: default
   - paths: default
   - hydra: default
+  # eval-side groups, so one experiment file serves train.py and eval.py
+  - benchmark: null
+  - estimator: null
+  # stage=matcher | head | end2end (the paper's three-stage schedule); null: geometry head
+  - stage: null
   # the CPU default; pick another with experiment=NAME (or experiment=null)
   - experiment: synthetic_cpu
   - hparams_search: null
@@ -21,6 +28,10 @@ task_name: train
 seed: 0
 # resume: a checkpoint path, or "last" for <output_dir>/checkpoints/last.ckpt
 ckpt_path: null
+# a trained checkpoint that eval-side configs (estimator=learned) may point at
+ckpt: null
+# false: the experiment has nothing to train (a classic estimator): train.py evaluates it
+trainable: true
 # the value train.py returns (what a sweeper optimises) and the checkpoint monitor
 optimized_metric: val/auc@5
 

@@ -21,3 +21,14 @@ def wandb_offline() -> bool:
 # used by conf/logger/wandb.yaml as ${twoview_wandb_offline:}
 if not OmegaConf.has_resolver("twoview_wandb_offline"):
     OmegaConf.register_new_resolver("twoview_wandb_offline", wandb_offline)
+
+
+def first_not_null(*values: object) -> object:
+    """The first argument that is not None (None when all are)."""
+    return next((v for v in values if v is not None), None)
+
+
+# ${twoview_first:${ckpt},${loftr_weights}}: e.g. the end-to-end checkpoint at eval, the
+# stage-1 matcher weights at training
+if not OmegaConf.has_resolver("twoview_first"):
+    OmegaConf.register_new_resolver("twoview_first", first_not_null)

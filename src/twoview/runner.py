@@ -79,12 +79,15 @@ def train(cfg: DictConfig) -> float | None:
     L.seed_everything(cfg.seed, workers=True)
     out = output_dir(cfg)
     _save_run_record(cfg, out)
+    if not cfg.get("trainable", True):
+        return evaluate_row(cfg, out)
     try:
         datamodule = instantiate(cfg.data)
         module = instantiate(cfg.module)
         loggers = _instantiate_group(cfg.get("logger")) or False
         callbacks = _instantiate_group(cfg.get("callbacks"))
         trainer: L.Trainer = instantiate(cfg.trainer, logger=loggers, callbacks=callbacks)
+        apply_batch_scaling(cfg, trainer, module)
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
         metric = trainer.callback_metrics.get(cfg.optimized_metric)
         value = None if metric is None else float(metric)
@@ -93,6 +96,64 @@ def train(cfg: DictConfig) -> float | None:
         return value
     finally:
         _finish_wandb()
+
+
+def total_batch_size(cfg: DictConfig, trainer: L.Trainer) -> int:
+    """Pairs per optimizer step over all processes: per-device batch x world x accumulation."""
+    per_device = int(cfg.data.get("batch_size", 1))
+    return per_device * int(trainer.world_size) * int(trainer.accumulate_grad_batches)
+
+
+def apply_batch_scaling(cfg: DictConfig, trainer: L.Trainer, module: L.LightningModule) -> None:
+    """Report the total batch; with ``lr_scaling.enabled`` set lr = lr * total / base_batch.
+
+    The official implementation scales its learning rate by total batch / 64.
+    """
+    total = total_batch_size(cfg, trainer)
+    scaling = cfg.get("lr_scaling") or {}
+    lr = module.hparams.get("lr")
+    if scaling.get("enabled") and lr is not None:
+        base = int(scaling.get("base_batch", 64))
+        module.hparams.lr = float(lr) * total / base
+        log.info("total batch %d (%d per device x %d processes); lr scaled %.3g -> %.3g "
+                 "(x %d / %d)", total, cfg.data.batch_size, trainer.world_size, lr,
+                 module.hparams.lr, total, base)
+    else:
+        log.info("total batch %d (%d per device x %d processes)", total,
+                 cfg.data.get("batch_size", 1), trainer.world_size)
+
+
+def evaluate_row(cfg: DictConfig, out: Path) -> float:
+    """train.py on an experiment with nothing to train: evaluate its estimator instead.
+
+    Runs ``cfg.estimator`` on ``cfg.benchmark`` (``trainer.fast_dev_run``: 2 pairs), writes
+    ``final_eval/<benchmark>/<estimator>.json`` and returns AUC@5 (a fraction).
+    """
+    from twoview.evaluation import evaluate, format_table
+
+    if cfg.get("benchmark") is None or cfg.get("estimator") is None:
+        raise UsageError("trainable=false needs a benchmark and an estimator in the config")
+    fast = bool((cfg.get("trainer") or {}).get("fast_dev_run"))
+    max_pairs = 2 if fast else cfg.benchmark.get("max_pairs")
+    estimator = build_estimator(cfg.estimator)
+    log.info("nothing to train in this experiment: evaluating %s on %s", estimator.name,
+             cfg.benchmark.name)
+    dataset = _benchmark_dataset(cfg.benchmark)
+    result = evaluate(estimator, dataset, max_pairs=max_pairs, benchmark=cfg.benchmark.name,
+                      desc=f"{cfg.benchmark.name}/{estimator.name}")
+    result.write_json(out / "final_eval" / cfg.benchmark.name / f"{estimator.name}.json")
+    print("\n" + format_table([result]))
+    return float(result.auc[5])
+
+
+def _benchmark_dataset(benchmark: DictConfig) -> Any:
+    """Instantiate a benchmark's dataset; a missing dataset becomes a one-line UsageError."""
+    try:
+        return instantiate(benchmark.dataset)
+    except Exception as err:  # Hydra wraps constructor errors; surface missing data plainly
+        if isinstance(err.__cause__, FileNotFoundError):
+            raise UsageError(str(err.__cause__)) from err
+        raise
 
 
 def _best_checkpoint(trainer: L.Trainer) -> str | None:
@@ -203,12 +264,7 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
                        cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare", context=cfg)
 
     estimator = build_estimator(cfg.estimator)
-    try:
-        dataset = instantiate(cfg.benchmark.dataset)
-    except Exception as err:  # Hydra wraps constructor errors; surface missing data plainly
-        if isinstance(err.__cause__, FileNotFoundError):
-            raise UsageError(str(err.__cause__)) from err
-        raise
+    dataset = _benchmark_dataset(cfg.benchmark)
     result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
                       progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
     print("\n" + format_table([result]))

@@ -1,0 +1,24 @@
+# @package _global_
+# CPU variant of stage=end2end: LoFTR + geometry head trained jointly on rendered rooms.
+#   python train.py experiment=rendered_end2end [module.matcher_weights=CKPT module.head_weights=CKPT]
+defaults:
+  - override /data: rendered
+  - override /stage: end2end
+  - override /trainer: cpu
+  - override /benchmark: rendered
+  - override /estimator: learned
+
+matcher:
+  config: outdoor
+  coarse_threshold: 0.02
+  border_removal: 2
+trainer:
+  max_epochs: 1
+  limit_train_batches: 50
+module:
+  lr: 1.0e-5
+  lambda_match: 1.0
+  max_matches: 512
+loss:
+  lambda_rot: 10.0
+  lambda_epi: 1.0e-3

@@ -1,0 +1,25 @@
+# @package _global_
+# CPU variant of stage=head: the geometry head on the matches of a frozen LoFTR, on rendered
+# rooms. Point module.matcher_weights at a rendered_matcher (or official) checkpoint; random
+# LoFTR weights otherwise, with a low coarse threshold so matches exist at all.
+#   python train.py experiment=rendered_head module.matcher_weights=CKPT
+defaults:
+  - override /data: rendered
+  - override /stage: head
+  - override /trainer: cpu
+  - override /benchmark: rendered
+  - override /estimator: learned
+
+matcher:
+  config: outdoor
+  coarse_threshold: 0.02
+  border_removal: 2
+trainer:
+  max_epochs: 1
+  limit_train_batches: 50
+module:
+  lr: 1.0e-4
+  max_matches: 512
+loss:
+  lambda_rot: 10.0
+  lambda_epi: 1.0e-3

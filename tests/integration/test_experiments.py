@@ -1,0 +1,160 @@
+"""conf/experiment: every paper row and CPU twin composes and instantiates, in train.py's
+and eval.py's config; the rows carry the paper's settings; a smoke sweep over the twins."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+from omegaconf import OmegaConf, open_dict
+
+import twoview  # noqa: F401  (registers the resolvers the configs use)
+
+ROOT = Path(__file__).resolve().parents[2]
+CONF = ROOT / "conf"
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+ROWS = ("ransac", "magsac", "dfe", "gradransac", "ihls", "ihls_e2e")
+TWINS = {"ransac": "synthetic_ransac", "magsac": "synthetic_magsac", "dfe": "synthetic_dfe",
+         "gradransac": "synthetic_gradransac", "ihls": "synthetic_ihls",
+         "ihls_e2e": "rendered_ihls_e2e"}
+NEEDS_DATA = ("megadepth_", "scannet_")
+
+
+def _compose(name: str, overrides: list[str]):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name=name, overrides=overrides, return_hydra_config=True)
+    with open_dict(cfg):
+        cfg.paths.output_dir = "/tmp/twoview-test"
+        cfg.paths.root_dir = str(ROOT)
+    return cfg
+
+
+def test_every_paper_row_and_twin_exists() -> None:
+    for dataset in ("megadepth", "scannet"):
+        for row in ROWS:
+            assert f"{dataset}_{row}" in EXPERIMENTS
+    for twin in TWINS.values():
+        assert twin in EXPERIMENTS
+    for stage in ("matcher", "head", "end2end"):
+        assert f"rendered_{stage}" in EXPERIMENTS
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_experiment_instantiates_for_train(experiment: str) -> None:
+    cfg = _compose("train", [f"experiment={experiment}"])
+    if not cfg.trainable:
+        est = instantiate(cfg.estimator)
+        assert est.name == cfg.estimator.name
+        return
+    module = instantiate(cfg.module)
+    assert module.hparams.lr == cfg.module.lr
+    if not experiment.startswith(NEEDS_DATA):
+        datamodule = instantiate(cfg.data)
+        assert datamodule.hparams.batch_size == cfg.data.batch_size
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_experiment_composes_for_eval(experiment: str) -> None:
+    paths = ["data.root=/data/root", "data.index=/data/index"]
+    cfg = _compose("eval", [f"experiment={experiment}", "ckpt=/some/run.ckpt",
+                            *(paths if experiment.startswith(NEEDS_DATA) else [])])
+    bench = OmegaConf.to_container(cfg.benchmark, resolve=True)
+    assert bench["name"]
+    if cfg.estimator.name not in ("learned", "dfe", "gradransac"):
+        assert instantiate(cfg.estimator).name == cfg.estimator.name
+
+
+@pytest.mark.parametrize("dataset", ["megadepth", "scannet"])
+def test_paper_rows_carry_the_paper_settings(dataset: str) -> None:
+    bench = {"megadepth": "megadepth1500", "scannet": "scannet1500"}[dataset]
+    head_epochs, head_total = {"megadepth": (48, 16), "scannet": (64, 32)}[dataset]
+    e2e_total = {"megadepth": 8, "scannet": 16}[dataset]
+    magsac = _compose("train", [f"experiment={dataset}_magsac"])
+    assert magsac.estimator.threshold_px == 5.0 and magsac.benchmark.name == bench
+    ransac = _compose("train", [f"experiment={dataset}_ransac"])
+    assert ransac.estimator.threshold_px == 0.5 and ransac.estimator.prob == 0.99999
+    for row in ("ihls", "dfe", "gradransac"):
+        cfg = _compose("train", [f"experiment={dataset}_{row}"])
+        assert cfg.module.freeze_matcher is True and cfg.module.lr == 1e-4
+        assert cfg.trainer.max_epochs == head_epochs
+        assert cfg.data.batch_size * cfg.trainer.devices == head_total
+        assert cfg.loss.lambda_rot == 10.0 and cfg.loss.lambda_epi == 1e-3
+    e2e = _compose("train", [f"experiment={dataset}_ihls_e2e"])
+    assert e2e.module.freeze_matcher is False and e2e.module.lr == 1e-5
+    assert e2e.module.lambda_match == 1.0 and e2e.trainer.max_epochs == 16
+    assert e2e.data.batch_size * e2e.trainer.devices == e2e_total
+    assert e2e.trainer.strategy == "ddp" and e2e.trainer.sync_batchnorm is True
+    indoor = dataset == "scannet"
+    assert e2e.matcher.config == ("indoor" if indoor else "outdoor")
+    assert e2e.matcher.border_removal == (0 if indoor else 2)
+
+
+def test_e2e_eval_takes_the_matcher_from_the_checkpoint() -> None:
+    cfg = _compose("eval", ["experiment=megadepth_ihls_e2e", "ckpt=/runs/e2e.ckpt",
+                            "loftr_weights=/w/outdoor.ckpt"])
+    assert cfg.matcher.weights == "/runs/e2e.ckpt"
+    cfg = _compose("train", ["experiment=megadepth_ihls_e2e", "loftr_weights=/w/outdoor.ckpt"])
+    assert cfg.matcher.weights == "/w/outdoor.ckpt"
+
+
+def test_lr_scaling_rule() -> None:
+    from twoview.runner import apply_batch_scaling, total_batch_size
+
+    cfg = OmegaConf.create({"data": {"batch_size": 2},
+                            "lr_scaling": {"enabled": True, "base_batch": 64}})
+    trainer = SimpleNamespace(world_size=8, accumulate_grad_batches=2)
+    module = SimpleNamespace(hparams={"lr": 6e-3})
+    module.hparams = OmegaConf.create(module.hparams)
+    assert total_batch_size(cfg, trainer) == 32
+    apply_batch_scaling(cfg, trainer, module)
+    assert module.hparams.lr == pytest.approx(6e-3 * 32 / 64)
+    cfg.lr_scaling.enabled = False
+    apply_batch_scaling(cfg, trainer, module)
+    assert module.hparams.lr == pytest.approx(3e-3)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+                    reason="hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
+def test_slurm_launcher_composes() -> None:
+    cfg = _compose("train", ["hydra/launcher=slurm", "experiment=megadepth_ihls"])
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher")
+    assert launcher.gpus_per_node == 8 and launcher.tasks_per_node == 8
+    assert launcher.gpus_per_node == cfg.trainer.devices
+
+
+def test_local_launcher_composes() -> None:
+    cfg = _compose("train", ["hydra/launcher=local"])
+    assert cfg.hydra.launcher._target_.endswith("BasicLauncher")
+
+
+def _run(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    env = dict(os.environ, WANDB_MODE="offline", HYDRA_FULL_ERROR="0")
+    return subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, env=env, text=True,
+                          capture_output=True, timeout=timeout)
+
+
+def test_smoke_sweep_over_the_cpu_twins(tmp_path: Path) -> None:
+    twins = sorted(TWINS.values())
+    proc = _run("-m", f"experiment={','.join(twins)}", "++trainer.fast_dev_run=true",
+                "data.val.num_pairs=2", f"hydra.sweep.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    jobs = sorted(p for p in tmp_path.iterdir() if p.is_dir() and p.name.isdigit())
+    assert len(jobs) == len(twins)
+    for job in jobs:
+        assert (job / "run_record.json").exists()
+
+
+def test_missing_dataset_root_is_one_clear_line(tmp_path: Path) -> None:
+    proc = _run("experiment=megadepth_ihls", f"hydra.run.dir={tmp_path}", timeout=120)
+    assert proc.returncode != 0
+    assert "data.root" in proc.stderr and "Traceback" not in proc.stderr
