@@ -14,6 +14,12 @@ matcher:
   config: outdoor
   coarse_threshold: 0.02
   border_removal: 2
+# 120x160 images keep a CPU step at a few seconds
+data:
+  train:
+    image_size: [120, 160]
+  val:
+    image_size: [120, 160]
 trainer:
   max_epochs: 1
   limit_train_batches: 50

@@ -1,5 +1,5 @@
 # @package _global_
-# CPU variant of stage=matcher: LoFTR from scratch on rendered rooms (240x320), minutes.
+# CPU variant of stage=matcher: LoFTR from scratch on rendered rooms (120x160), minutes.
 #   python train.py experiment=rendered_matcher
 defaults:
   - override /data: rendered
@@ -9,6 +9,12 @@ defaults:
 matcher:
   config: outdoor
   border_removal: 2
+# 120x160 images keep a CPU step at a few seconds
+data:
+  train:
+    image_size: [120, 160]
+  val:
+    image_size: [120, 160]
 trainer:
   max_epochs: 1
   limit_train_batches: 50

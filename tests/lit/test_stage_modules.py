@@ -171,3 +171,12 @@ def test_end2end_checkpoint_round_trip(tmp_path: Path) -> None:
     init = EndToEndModule(MATCHER, HEAD, TWG, MATCH_LOSS, head_weights=str(path))
     for key, value in module.head.state_dict().items():
         assert torch.equal(value, init.head.state_dict()[key]), key
+
+
+def test_trainable_matcher_starts_in_training_mode() -> None:
+    # Lightning keeps each sub-module's mode at fit start: BatchNorm must be in train mode
+    assert MatcherModule(MATCHER, MATCH_LOSS).matcher.loftr.backbone.training
+    e2e = EndToEndModule(MATCHER, HEAD, TWG, MATCH_LOSS)
+    assert e2e.matcher.loftr.backbone.training
+    frozen = EndToEndModule(MATCHER, HEAD, TWG, MATCH_LOSS, freeze_matcher=True)
+    assert not frozen.matcher.loftr.backbone.training

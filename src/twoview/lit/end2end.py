@@ -146,6 +146,8 @@ class EndToEndModule(L.LightningModule):
         self.match_loss = instantiate(self.hparams.match_loss)
         if freeze_matcher:
             self.matcher.requires_grad_(False)
+        else:  # built in inference mode; Lightning keeps a module's mode at fit start
+            self.matcher.train()
         self.val_auc = PoseAUC()
         self.test_auc = PoseAUC()
 

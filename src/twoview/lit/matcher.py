@@ -52,6 +52,8 @@ class MatcherModule(L.LightningModule):
             "epipolar_threshold": epipolar_threshold, "depth_tol": depth_tol,
         })
         self.matcher = instantiate(self.hparams.matcher)
+        # the matcher is built in inference mode; Lightning keeps a module's mode at fit start
+        self.matcher.train()
         self.loss = instantiate(self.hparams.loss)
 
     def _loss(self, batch: dict[str, Any], stage: str) -> Tensor:
