@@ -19,17 +19,6 @@ H, W = 120, 160
 L = (H // 8) * (W // 8)
 
 
-@pytest.fixture(scope="module")
-def batch() -> dict:
-    ds = RenderedTwoView("train", seed=0, num_pairs=4, image_size=(H, W))
-    return default_collate([ds[0], ds[1]])
-
-
-@pytest.fixture(scope="module")
-def spv(batch: dict) -> dict:
-    return coarse_supervision(batch)
-
-
 def _fake_out(spv: dict, seed: int = 0) -> dict:
     """A prediction dict: GT matches as pads plus random predictions, leaf tensors."""
     g = torch.Generator().manual_seed(seed)

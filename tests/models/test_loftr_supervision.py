@@ -21,17 +21,6 @@ H, W, S = 120, 160, 8
 HC, WC = H // S, W // S
 
 
-@pytest.fixture(scope="module")
-def batch() -> dict:
-    ds = RenderedTwoView("train", seed=0, num_pairs=4, image_size=(H, W))
-    return default_collate([ds[0], ds[1]])
-
-
-@pytest.fixture(scope="module")
-def spv(batch: dict) -> dict:
-    return coarse_supervision(batch)
-
-
 def _lift(depth: np.ndarray, K: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """3D points of integer pixels ``xy`` (N, 2) in their camera frame."""
     z = depth[xy[:, 1], xy[:, 0]].astype(np.float64)

@@ -5,10 +5,13 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
+import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
+from torch.utils.data import DataLoader, Dataset
 
+from twoview.data import collate_pairs
 from twoview.geometry import normalize_keypoints, skew, symmetric_epipolar_distance
 
 OPTIMIZERS = ("adam", "adamw")
@@ -74,3 +77,47 @@ def match_precision(x0: Tensor, x1: Tensor, mask: Tensor, batch: dict[str, Any],
     counts = mask.sum(-1)
     precision = good.sum(-1).double() / counts.clamp_min(1).double()
     return precision, counts
+
+
+class SplitLoaders(L.LightningDataModule):
+    """DataLoaders over ``self.datasets[split]`` (filled by ``setup``), collated by
+    :func:`twoview.data.collate_pairs`; needs ``batch_size`` and ``num_workers`` hparams."""
+
+    datasets: dict[str, Dataset]
+
+    def _loader(self, name: str, shuffle: bool) -> DataLoader:
+        if name not in self.datasets:
+            raise RuntimeError(f"{type(self).__name__}: no '{name}' split configured")
+        return DataLoader(
+            self.datasets[name], batch_size=self.hparams.batch_size, shuffle=shuffle,
+            num_workers=self.hparams.num_workers, collate_fn=collate_pairs,
+            persistent_workers=self.hparams.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+
+class PoseAUCLogging(L.LightningModule):
+    """Logs ``{stage}/auc@{5,10,20}`` of ``self.val_auc`` / ``self.test_auc`` (PoseAUC, DDP
+    deduplicated) at the end of each validation / test epoch, then resets them."""
+
+    def _log_auc(self, stage: str, metric: Any) -> None:
+        for key, value in metric.compute().items():
+            self.log(f"{stage}/{key}", value.double(), prog_bar=key == "auc@5", sync_dist=False,
+                     rank_zero_only=False)
+        metric.reset()
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_auc.update_count:
+            self._log_auc("val", self.val_auc)
+
+    def on_test_epoch_end(self) -> None:
+        if self.test_auc.update_count:
+            self._log_auc("test", self.test_auc)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import lightning as L
 from omegaconf import DictConfig, OmegaConf
-from torch.utils.data import DataLoader
 
-from twoview.data import SyntheticTwoView, collate_pairs
+from twoview.data import SyntheticTwoView
+from twoview.lit.common import SplitLoaders
 
 
 def _kwargs(cfg: dict | DictConfig | None) -> dict[str, Any]:
@@ -19,7 +18,7 @@ def _kwargs(cfg: dict | DictConfig | None) -> dict[str, Any]:
     return dict(cfg)
 
 
-class SyntheticDataModule(L.LightningDataModule):
+class SyntheticDataModule(SplitLoaders):
     """Train / val / test loaders of :class:`SyntheticTwoView` splits.
 
     Every pair is a pure function of (seed, index), so all DDP ranks and workers agree;
@@ -54,21 +53,3 @@ class SyntheticDataModule(L.LightningDataModule):
         for name, kwargs in self.split_kwargs.items():
             if kwargs is not None and name not in self.datasets:
                 self.datasets[name] = SyntheticTwoView(seed=self.hparams.seed, **kwargs)
-
-    def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        if name not in self.datasets:
-            raise RuntimeError(f"SyntheticDataModule: no '{name}' split configured")
-        return DataLoader(
-            self.datasets[name], batch_size=self.hparams.batch_size, shuffle=shuffle,
-            num_workers=self.hparams.num_workers, collate_fn=collate_pairs,
-            persistent_workers=self.hparams.num_workers > 0,
-        )
-
-    def train_dataloader(self) -> DataLoader:
-        return self._loader("train", shuffle=True)
-
-    def val_dataloader(self) -> DataLoader:
-        return self._loader("val", shuffle=False)
-
-    def test_dataloader(self) -> DataLoader:
-        return self._loader("test", shuffle=False)

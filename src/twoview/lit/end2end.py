@@ -4,14 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import lightning as L
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
 from twoview.geometry import pose_from_fundamental, relative_pose_error
-from twoview.lit.common import match_precision, optimizer_with_warmup, plain
+from twoview.lit.common import PoseAUCLogging, match_precision, optimizer_with_warmup, plain
 from twoview.metrics import PoseAUC
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
@@ -75,7 +74,7 @@ def head_state_dict(path: str) -> dict[str, Tensor]:
     return head
 
 
-class EndToEndModule(L.LightningModule):
+class EndToEndModule(PoseAUCLogging):
     """Matcher + geometry head: L = mean_m L_twg(F_m) + lambda * L_match.
 
     ``freeze_matcher=True`` is ``stage=head``: the matcher runs in inference mode without
@@ -248,20 +247,6 @@ class EndToEndModule(L.LightningModule):
 
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         self._eval_step(batch, "test", self.test_auc)
-
-    def _log_auc(self, stage: str, metric: PoseAUC) -> None:
-        for key, value in metric.compute().items():
-            self.log(f"{stage}/{key}", value.double(), prog_bar=key == "auc@5", sync_dist=False,
-                     rank_zero_only=False)
-        metric.reset()
-
-    def on_validation_epoch_end(self) -> None:
-        if self.val_auc.update_count:
-            self._log_auc("val", self.val_auc)
-
-    def on_test_epoch_end(self) -> None:
-        if self.test_auc.update_count:
-            self._log_auc("test", self.test_auc)
 
     def configure_optimizers(self) -> dict[str, Any]:
         params = [p for p in self.parameters() if p.requires_grad]

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import lightning as L
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
 from twoview.geometry import pose_from_fundamental, relative_pose_error
+from twoview.lit.common import PoseAUCLogging
 from twoview.metrics import PoseAUC
 
 MODEL_KEYS = ("x0", "x1", "tau", "mask", "K0", "K1")
@@ -23,7 +23,7 @@ def _plain(cfg: Any) -> Any:
     return cfg
 
 
-class GeometryHeadModule(L.LightningModule):
+class GeometryHeadModule(PoseAUCLogging):
     """Geometry head + L_twg, Adam with optional linear warm-up.
 
     The head and the loss are given as Hydra configs (``_target_`` dicts) and built here,
@@ -102,21 +102,6 @@ class GeometryHeadModule(L.LightningModule):
 
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         self._eval_step(batch, "test", self.test_auc)
-
-    def _log_auc(self, stage: str, metric: PoseAUC) -> None:
-        result = metric.compute()
-        for key, value in result.items():
-            self.log(f"{stage}/{key}", value.double(), prog_bar=key == "auc@5", sync_dist=False,
-                     rank_zero_only=False)
-        metric.reset()
-
-    def on_validation_epoch_end(self) -> None:
-        if self.val_auc.update_count:
-            self._log_auc("val", self.val_auc)
-
-    def on_test_epoch_end(self) -> None:
-        if self.test_auc.update_count:
-            self._log_auc("test", self.test_auc)
 
     def configure_optimizers(self) -> dict[str, Any]:
         optimizer = torch.optim.Adam(self.parameters(), lr=self.hparams.lr,

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
-from twoview.data import collate_pairs
 from twoview.data.supervised import WithGTMatches
+from twoview.lit.common import SplitLoaders
 
 
 def _plain(cfg: dict | DictConfig | None) -> dict[str, Any] | None:
@@ -21,7 +20,7 @@ def _plain(cfg: dict | DictConfig | None) -> dict[str, Any] | None:
     return dict(cfg)
 
 
-class ImagePairDataModule(L.LightningDataModule):
+class ImagePairDataModule(SplitLoaders):
     """Train / val / test loaders of image-pair datasets given as Hydra configs.
 
     The datasets are built in :meth:`setup` from their ``_target_`` configs (so the
@@ -68,21 +67,3 @@ class ImagePairDataModule(L.LightningDataModule):
                 self.datasets[name] = WithGTMatches(instantiate(cfg),
                                                     num=self.hparams.num_gt_matches,
                                                     seed=self.hparams.seed)
-
-    def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        if name not in self.datasets:
-            raise RuntimeError(f"ImagePairDataModule: no '{name}' split configured")
-        return DataLoader(
-            self.datasets[name], batch_size=self.hparams.batch_size, shuffle=shuffle,
-            num_workers=self.hparams.num_workers, collate_fn=collate_pairs,
-            persistent_workers=self.hparams.num_workers > 0,
-        )
-
-    def train_dataloader(self) -> DataLoader:
-        return self._loader("train", shuffle=True)
-
-    def val_dataloader(self) -> DataLoader:
-        return self._loader("val", shuffle=False)
-
-    def test_dataloader(self) -> DataLoader:
-        return self._loader("test", shuffle=False)

@@ -75,6 +75,10 @@ class GeometryHead(nn.Module):
             sees it rescaled to [0, 1].
         use_tau: feed the side features tau; when False they are replaced by zeros (the
             "no side features" ablation; channel counts stay the same).
+        eval_iterations: number of refinement steps in eval mode (validation, test, the
+            learned estimator); None uses ``iterations``. g_ref is shared across steps, so
+            running more steps at test time than in training is the same model, unrolled
+            further.
     """
 
     def __init__(
@@ -86,6 +90,7 @@ class GeometryHead(nn.Module):
         mode: Mode = "fundamental",
         residual_clamp: float = 25.0,
         use_tau: bool = True,
+        eval_iterations: int | None = None,
     ) -> None:
         super().__init__()
         if getattr(g_init, "in_channels", INIT_CHANNELS) != INIT_CHANNELS:
@@ -96,6 +101,8 @@ class GeometryHead(nn.Module):
             raise ValueError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
         if iterations < 0:
             raise ValueError(f"iterations: must be >= 0, got {iterations}")
+        if eval_iterations is not None and eval_iterations < 0:
+            raise ValueError(f"eval_iterations: must be >= 0 or None, got {eval_iterations}")
         if mode not in ("fundamental", "essential"):
             raise ValueError(f"mode: must be 'fundamental' or 'essential', got {mode!r}")
         if not residual_clamp > 0:
@@ -107,6 +114,14 @@ class GeometryHead(nn.Module):
         self.mode = mode
         self.residual_clamp = float(residual_clamp)
         self.use_tau = bool(use_tau)
+        self.eval_iterations = None if eval_iterations is None else int(eval_iterations)
+
+    @property
+    def num_steps(self) -> int:
+        """Refinement steps M of the current mode (``eval_iterations`` in eval mode)."""
+        if not self.training and self.eval_iterations is not None:
+            return self.eval_iterations
+        return self.iterations
 
     # ------------------------------------------------------------------ helpers
     def _check(
@@ -173,8 +188,8 @@ class GeometryHead(nn.Module):
 
         Returns:
             dict with
-            ``"F"``: list of M+1 (B, 3, 3) fundamental matrices in pixels, x1^T F x0 = 0,
-            unit Frobenius norm, dtype of ``x0``;
+            ``"F"``: list of M+1 (M = :attr:`num_steps`) (B, 3, 3) fundamental matrices in
+            pixels, x1^T F x0 = 0, unit Frobenius norm, dtype of ``x0``;
             ``"E"``: list of M+1 (B, 3, 3) unit-Frobenius essential matrices (rank 2, not
             projected to equal singular values) in essential mode, else None;
             ``"weights"``: list of M+1 (B, N) weights gamma_m in (0, 1), 0 at padding;
@@ -206,7 +221,7 @@ class GeometryHead(nn.Module):
         frames, weights = [Fc], [gamma]
         rows = design_matrix(c0, c1)  # (B, N, 9)
         its, kkts, degs, convs = [], [], [], []
-        for _ in range(self.iterations):
+        for _ in range(self.num_steps):
             F_prev = self._to_pixels(Fc, T0, T1)
             r = symmetric_epipolar_distance(x0d, x1d, F_prev)
             r = r.clamp_max(self.residual_clamp) / self.residual_clamp
@@ -250,6 +265,7 @@ class GeometryHead(nn.Module):
 
     def extra_repr(self) -> str:
         return (
-            f"iterations={self.iterations}, mode={self.mode!r}, "
+            f"iterations={self.iterations}, eval_iterations={self.eval_iterations}, "
+            f"mode={self.mode!r}, "
             f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}"
         )

@@ -32,21 +32,11 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from twoview.models.matchers.loftr_supervision import fine_supervision
+from twoview.models.matchers.loftr_supervision import check_tensor_shape, fine_supervision
 
 __all__ = ["LoFTRLoss"]
 
 _CLAMP = 1e-6
-
-
-def _shape(name: str, x: Any, shape: tuple[int | None, ...]) -> Tensor:
-    """ValueError unless ``x`` is a tensor of ``shape`` (None: any size)."""
-    if not isinstance(x, Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
-    if x.ndim != len(shape) or any(s is not None and d != s for d, s in zip(x.shape, shape)):
-        want = ", ".join("*" if s is None else str(s) for s in shape)
-        raise ValueError(f"{name}: expected shape ({want}), got {tuple(x.shape)}")
-    return x
 
 
 class LoFTRLoss(nn.Module):
@@ -94,12 +84,12 @@ class LoFTRLoss(nn.Module):
         Returns:
             scalar loss (0, still attached to ``conf_matrix``, when no entry counts).
         """
-        shape = tuple(_shape("conf_matrix", conf_matrix, (None, None, None)).shape)
-        _shape("conf_gt", conf_gt, shape)
+        shape = tuple(check_tensor_shape("conf_matrix", conf_matrix, (None, None, None)).shape)
+        check_tensor_shape("conf_gt", conf_gt, shape)
         pos = conf_gt.to(conf_matrix.device).bool()
         neg = ~pos
         if valid is not None:
-            valid = _shape("valid", valid, shape).to(conf_matrix.device).bool()
+            valid = check_tensor_shape("valid", valid, shape).to(conf_matrix.device).bool()
             pos, neg = pos & valid, neg & valid
         c = conf_matrix.clamp(_CLAMP, 1.0 - _CLAMP)
         a, g = self.focal_alpha, self.focal_gamma
@@ -120,8 +110,8 @@ class LoFTRLoss(nn.Module):
         Returns:
             scalar loss (0, still attached to ``expec_f``, without a correct entry).
         """
-        m = _shape("expec_f", expec_f, (None, 3)).shape[0]
-        gt = _shape("expec_f_gt", expec_f_gt, (m, 2)).to(expec_f)
+        m = check_tensor_shape("expec_f", expec_f, (None, 3)).shape[0]
+        gt = check_tensor_shape("expec_f_gt", expec_f_gt, (m, 2)).to(expec_f)
         if m == 0:
             return expec_f.sum() * 0.0
         correct = gt.abs().amax(dim=1) < self.fine_correct_thr
@@ -144,12 +134,12 @@ class LoFTRLoss(nn.Module):
             ``(total, logs)``.
         """
         conf_matrix = out["conf_matrix"]
-        b, l0, l1 = _shape("out['conf_matrix']", conf_matrix, (None, None, None)).shape
-        conf_gt = _shape("supervision['conf_gt']", supervision["conf_gt"], (b, l0, l1))
+        b, l0, l1 = check_tensor_shape("out['conf_matrix']", conf_matrix, (None, None, None)).shape
+        conf_gt = check_tensor_shape("supervision['conf_gt']", supervision["conf_gt"], (b, l0, l1))
         valid = None
         if supervision.get("mask0_c") is not None:
-            m0 = _shape("supervision['mask0_c']", supervision["mask0_c"], (b, l0))
-            m1 = _shape("supervision['mask1_c']", supervision["mask1_c"], (b, l1))
+            m0 = check_tensor_shape("supervision['mask0_c']", supervision["mask0_c"], (b, l0))
+            m1 = check_tensor_shape("supervision['mask1_c']", supervision["mask1_c"], (b, l1))
             valid = m0[:, :, None] & m1[:, None, :]
         loss_c = self.coarse_loss(conf_matrix, conf_gt, valid)
 
@@ -159,8 +149,8 @@ class LoFTRLoss(nn.Module):
         total = self.coarse_weight * loss_c + self.fine_weight * loss_f
 
         with torch.no_grad():
-            m = _shape("out['b_ids']", b_ids, (None,)).shape[0]
-            gt_mask = _shape("out['gt_mask']", out["gt_mask"], (m,)).bool()
+            m = check_tensor_shape("out['b_ids']", b_ids, (None,)).shape[0]
+            gt_mask = check_tensor_shape("out['gt_mask']", out["gt_mask"], (m,)).bool()
             hit = conf_gt.to(b_ids.device)[b_ids, i_ids, j_ids][~gt_mask]
             precision = hit.float().mean() if hit.numel() else torch.zeros((), device=hit.device)
             logs = {

@@ -38,7 +38,7 @@ outside any fine window, so the fine loss's correctness filter drops them."""
 _REQUIRED = ("image0", "image1", "depth0", "depth1", "K0", "K1", "T_0to1")
 
 
-def _check(name: str, x: Any, shape: Sequence[int | None]) -> Tensor:
+def check_tensor_shape(name: str, x: Any, shape: Sequence[int | None]) -> Tensor:
     """ValueError unless ``x`` is a tensor of ``shape`` (None: any size)."""
     if not isinstance(x, Tensor):
         raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
@@ -79,7 +79,7 @@ def _nearest_cell(x: Tensor, valid: Tensor, stride: int, hw_c: tuple[int, int]) 
 
 def _coarse_mask(mask: Any, name: str, b: int, hw: tuple[int, int], stride: int) -> Tensor:
     """(B, L) bool: the pixel mask read at each cell's pixel, as kornia's LoFTR does."""
-    m = _check(name, mask, (b, hw[0], hw[1]))
+    m = check_tensor_shape(name, mask, (b, hw[0], hw[1]))
     return (m[:, ::stride, ::stride] != 0).flatten(1)
 
 
@@ -117,16 +117,16 @@ def coarse_supervision(batch: Mapping[str, Any], stride: int = 8,
     if int(stride) < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     stride = int(stride)
-    im0 = _check("image0", batch["image0"], (None, 1, None, None))
+    im0 = check_tensor_shape("image0", batch["image0"], (None, 1, None, None))
     b, _, h0, w0 = im0.shape
-    _, _, h1, w1 = _check("image1", batch["image1"], (b, 1, None, None)).shape
-    depth0 = _check("depth0", batch["depth0"], (b, h0, w0))
-    depth1 = _check("depth1", batch["depth1"], (b, h1, w1))
-    K0 = _check("K0", batch["K0"], (b, 3, 3))
-    K1 = _check("K1", batch["K1"], (b, 3, 3))
-    T01 = _check("T_0to1", batch["T_0to1"], (b, 4, 4))
+    _, _, h1, w1 = check_tensor_shape("image1", batch["image1"], (b, 1, None, None)).shape
+    depth0 = check_tensor_shape("depth0", batch["depth0"], (b, h0, w0))
+    depth1 = check_tensor_shape("depth1", batch["depth1"], (b, h1, w1))
+    K0 = check_tensor_shape("K0", batch["K0"], (b, 3, 3))
+    K1 = check_tensor_shape("K1", batch["K1"], (b, 3, 3))
+    T01 = check_tensor_shape("T_0to1", batch["T_0to1"], (b, 4, 4))
     if batch.get("T_1to0") is not None:
-        T10 = _check("T_1to0", batch["T_1to0"], (b, 4, 4))
+        T10 = check_tensor_shape("T_1to0", batch["T_1to0"], (b, 4, 4))
     else:
         T10 = torch.linalg.inv(T01.to(torch.float64))
     dtype = K0.dtype if K0.is_floating_point() else torch.float32
@@ -195,11 +195,11 @@ def fine_supervision(spv: Mapping[str, Any], b_ids: Tensor, i_ids: Tensor, j_ids
     Raises:
         ValueError: on mismatched id shapes or bad ``stride_f`` / ``window``.
     """
-    w_pt0_i = _check("spv['w_pt0_i']", spv.get("w_pt0_i"), (None, None, 2))
-    pt1_i = _check("spv['pt1_i']", spv.get("pt1_i"), (w_pt0_i.shape[0], None, 2))
-    m = _check("b_ids", b_ids, (None,)).shape[0]
-    _check("i_ids", i_ids, (m,))
-    _check("j_ids", j_ids, (m,))
+    w_pt0_i = check_tensor_shape("spv['w_pt0_i']", spv.get("w_pt0_i"), (None, None, 2))
+    pt1_i = check_tensor_shape("spv['pt1_i']", spv.get("pt1_i"), (w_pt0_i.shape[0], None, 2))
+    m = check_tensor_shape("b_ids", b_ids, (None,)).shape[0]
+    check_tensor_shape("i_ids", i_ids, (m,))
+    check_tensor_shape("j_ids", j_ids, (m,))
     if float(stride_f) <= 0:
         raise ValueError(f"stride_f must be > 0, got {stride_f}")
     if int(window) < 3 or int(window) % 2 == 0:

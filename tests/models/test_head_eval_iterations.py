@@ -1,0 +1,62 @@
+"""GeometryHead.eval_iterations: more (shared-weight) refinement steps in eval mode only."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from twoview.data import SyntheticTwoView, collate_pairs
+from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
+
+
+@pytest.fixture(scope="module")
+def batch() -> dict:
+    """2 pairs, 32..64 matches (padded to 64)."""
+    ds = SyntheticTwoView("train", num_pairs=2, num_matches=(32, 64), max_matches=64)
+    return collate_pairs([ds[i] for i in range(2)])
+
+
+def _head(eval_iterations: int | None) -> GeometryHead:
+    torch.manual_seed(0)
+    return GeometryHead(
+        WeightNet(INIT_CHANNELS, (8, 8)), WeightNet(REF_CHANNELS, (8, 8)),
+        IHLSSolver(max_iters=50), iterations=2, eval_iterations=eval_iterations,
+    )
+
+
+def _run(head: GeometryHead, b: dict) -> dict:
+    return head(b["x0"], b["x1"], b["tau"], b["mask"], b["K0"], b["K1"])
+
+
+def test_eval_mode_runs_more_steps_train_mode_does_not(batch):
+    torch.set_num_threads(1)
+    head = _head(eval_iterations=5)
+    assert head.training and head.num_steps == 2
+    with torch.no_grad():
+        out_train = _run(head, batch)
+        head.eval()
+        assert head.num_steps == 5
+        out_eval = _run(head, batch)
+    assert len(out_train["F"]) == 3 and out_train["iterations"].shape == (2, 2)
+    assert len(out_eval["F"]) == 6 and len(out_eval["weights"]) == 6
+    assert out_eval["iterations"].shape == (2, 5)
+
+
+def test_first_steps_match_the_shorter_head(batch):
+    """Shared weights: the first M+1 estimates of the longer unroll are the short head's."""
+    torch.set_num_threads(1)
+    long_head, short_head = _head(eval_iterations=4).eval(), _head(None).eval()
+    with torch.no_grad():
+        out_long, out_short = _run(long_head, batch), _run(short_head, batch)
+    assert len(out_short["F"]) == 3 and len(out_long["F"]) == 5
+    for m in range(3):
+        torch.testing.assert_close(out_long["F"][m], out_short["F"][m])
+        torch.testing.assert_close(out_long["weights"][m], out_short["weights"][m])
+
+
+def test_eval_iterations_validation_and_repr():
+    with pytest.raises(ValueError, match="eval_iterations"):
+        _head(eval_iterations=-1)
+    head = _head(eval_iterations=0).eval()
+    assert head.num_steps == 0 and "eval_iterations=0" in repr(head)
+    assert _head(None).eval().num_steps == 2
