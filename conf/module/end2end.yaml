@@ -16,4 +16,6 @@ inlier_threshold: 0.5
 epipolar_threshold: 5.0e-4
 # a LoFTR checkpoint (official, kornia or a MatcherModule/EndToEndModule .ckpt) to start from
 matcher_weights: null
+# a GeometryHeadModule / EndToEndModule checkpoint whose head.* weights initialise the head
+head_weights: null
 depth_tol: 0.2

@@ -71,3 +71,15 @@ def test_learned_estimator_needs_a_checkpoint() -> None:
     cfg = _compose("eval", ["estimator=learned"])
     with pytest.raises(Exception, match="ckpt"):
         instantiate(cfg.estimator)
+
+
+@pytest.mark.parametrize("module", _options("module"))
+def test_module_configs_mirror_their_constructors(module: str) -> None:
+    import inspect
+
+    from hydra.utils import get_class
+
+    cfg = OmegaConf.load(CONF / "module" / f"{module}.yaml")
+    params = set(inspect.signature(get_class(cfg._target_).__init__).parameters) - {"self"}
+    keys = {k for k in cfg if not str(k).startswith("_")}
+    assert keys == params, f"config only: {keys - params}; constructor only: {params - keys}"
