@@ -7,10 +7,10 @@ defaults:
   - data: paths
   # training-side groups, unused here, so that one experiment file serves both train.py and
   # eval.py (python eval.py experiment=megadepth_ihls ckpt=PATH)
-  - solver: null
-  - model: null
-  - loss: null
-  - match_loss: null
+  - solver: ihls
+  - model: ihls_head
+  - loss: twg
+  - match_loss: loftr
   - module: null
   - trainer: null
   - stage: null

@@ -69,6 +69,10 @@ def test_experiment_composes_for_eval(experiment: str) -> None:
                             *(paths if experiment.startswith(NEEDS_DATA) else [])])
     bench = OmegaConf.to_container(cfg.benchmark, resolve=True)
     assert bench["name"]
+    # the run record saves the whole resolved config: every interpolation must resolve
+    with open_dict(cfg):
+        cfg.pop("hydra")
+    OmegaConf.to_container(cfg, resolve=True)
     if cfg.estimator.name not in ("learned", "dfe", "gradransac"):
         assert instantiate(cfg.estimator).name == cfg.estimator.name
 
