@@ -29,8 +29,9 @@ def main(cfg: DictConfig) -> None:
     except UsageError as err:
         sys.exit(f"eval.py: {err}")
     except (MissingMandatoryValue, InterpolationToMissingValueError) as err:
-        sys.exit(f"eval.py: a required setting is missing ({str(err).splitlines()[0]}); set it on the command "
-                 "line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
+        reason = str(err).splitlines()[0]
+        sys.exit(f"eval.py: a required setting is missing ({reason}); set it on the "
+                 "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
 
 
 if __name__ == "__main__":
