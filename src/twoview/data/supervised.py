@@ -7,7 +7,7 @@ MegaDepth and ScanNet pairs as on the synthetic ones.
 
 Where depth is available, the GT matches are real surface points: valid image-0 pixels
 warped through the depth and kept only if the occlusion check against ``depth1`` passes
-(:func:`twoview.data.rendered.gt_matches`). Pairs without depth, or with fewer than
+(:func:`twoview.data.depth_matches.gt_matches`). Pairs without depth, or with fewer than
 ``min_depth_matches`` surviving points, get *virtual* correspondences instead: image-0
 pixels back-projected at random depths and projected into image 1, exact for the GT pose
 (the epipolar term only needs points consistent with F_gt, not visible ones). V is fixed
@@ -22,7 +22,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from twoview.data.rendered import SPLIT_CODES, gt_matches
+from twoview.data.depth_matches import gt_matches
+from twoview.data.rendered import SPLIT_CODES
 
 __all__ = ["WithGTMatches", "virtual_matches"]
 
