@@ -22,7 +22,7 @@ from memory import peak_bytes
 
 from twoview.data import SyntheticTwoView, collate_pairs
 from twoview.geometry import design_matrix, normalize_points, sampson_distance
-from twoview.ops import ihls, ihls_solve, robust_weights
+from twoview.ops import ihls, ihls_solve, ihls_solve_epipolar, robust_weights
 
 
 def timed(fn, repeats: int, device: torch.device) -> float:
@@ -126,6 +126,7 @@ def bench_throughput(args, device) -> list[dict]:
     elapsed = time.perf_counter() - start
     rows.append({"method": "MAGSAC++ (cv2, per pair)", "pairs_per_s": args.pairs / elapsed,
                  "ms_per_pair": 1e3 * elapsed / args.pairs, "mean_iters": float("nan"),
+                 "pairs_over_60_iters": "", "converged": float("nan"),
                  "median_inlier_sampson_px": median_inlier_sampson(batch, torch.from_numpy(F_cv),
                                                                    ok_cv)})
 
@@ -147,15 +148,35 @@ def bench_throughput(args, device) -> list[dict]:
                 f, iters = res.f, iters + res.iterations
             result.update(F=denormalise(f, T0, T1), res=res, iters=iters)
 
-        elapsed = timed(solve, args.repeats, device)
-        ok = result["res"].converged.cpu().numpy()
-        rows.append({"method": name, "pairs_per_s": args.pairs / elapsed,
-                     "ms_per_pair": 1e3 * elapsed / args.pairs,
-                     "mean_iters": float(result["iters"].double().mean()),
-                     "converged": float(ok.mean()),
-                     "median_inlier_sampson_px": median_inlier_sampson(
-                         batch, result["F"], np.ones_like(ok))})
+        rows.append(_solve_row(name, solve, result, batch, args, device))
+
+    # the Kronecker-structured fast path: same problem and stopping rule; the timing
+    # includes the Hartley normalisation and the per-point tables (built inside the solve)
+    for name, accelerate in (("IHLS epipolar fast path (LSQ start)", False),
+                             ("IHLS epipolar fast path (LSQ start, accelerate=True)", True)):
+        result = {}
+
+        def solve_fast(accelerate=accelerate, result=result):
+            mask = batch["mask"].to(device).double()
+            x0n, T0 = normalize_points(batch["x0"].to(device).double(), mask)
+            x1n, T1 = normalize_points(batch["x1"].to(device).double(), mask)
+            res = ihls_solve_epipolar(x0n, x1n, mask, 0.5, args.eps, max_iters=100, tol=1e-8,
+                                      accelerate=accelerate)
+            result.update(F=denormalise(res.f, T0, T1), res=res, iters=res.iterations)
+
+        rows.append(_solve_row(name, solve_fast, result, batch, args, device))
     return rows
+
+
+def _solve_row(name: str, solve, result: dict, batch: dict, args, device) -> dict:
+    elapsed = timed(solve, args.repeats, device)
+    ok = result["res"].converged.cpu().numpy()
+    iters = result["iters"].double()
+    return {"method": name, "pairs_per_s": args.pairs / elapsed,
+            "ms_per_pair": 1e3 * elapsed / args.pairs, "mean_iters": float(iters.mean()),
+            "pairs_over_60_iters": int((iters > 60).sum()), "converged": float(ok.mean()),
+            "median_inlier_sampson_px": median_inlier_sampson(batch, result["F"],
+                                                              np.ones_like(ok))}
 
 
 def bench_machine_limit(args, device) -> dict:
@@ -177,9 +198,24 @@ def bench_machine_limit(args, device) -> dict:
         torch.linalg.eigh((A * weights[..., None]).mT @ A)
 
     floor_s = timed(floor, max(args.repeats, 20), device)
+    # the epipolar fast path on the same pairs (normalised points, unit weights): per step
+    # from the difference of 50 and 0 steps, so its fixed setup is left out
+    mask = batch["mask"].to(device).double()
+    x0n, _ = normalize_points(batch["x0"].to(device).double(), mask)
+    x1n, _ = normalize_points(batch["x1"].to(device).double(), mask)
+
+    def fast(k, accelerate=False):
+        return lambda: ihls_solve_epipolar(x0n, x1n, mask, 0.5, 1e-6, max_iters=k, tol=0.0,
+                                           accelerate=accelerate)
+
+    fast_setup = timed(fast(0), args.repeats, device)
+    fast_iter = (timed(fast(iters), args.repeats, device) - fast_setup) / iters
+    fast_iter_acc = (timed(fast(iters, True), args.repeats, device) - fast_setup) / iters
     return {"ihls_ms_per_iter": 1e3 * per_iter, "ihls_accel_ms_per_iter": 1e3 * per_iter_acc,
             "gram_plus_eigh_ms": 1e3 * floor_s, "ratio": per_iter / floor_s,
-            "ratio_accel": per_iter_acc / floor_s}
+            "ratio_accel": per_iter_acc / floor_s,
+            "fast_ms_per_iter": 1e3 * fast_iter, "fast_accel_ms_per_iter": 1e3 * fast_iter_acc,
+            "fast_setup_ms": 1e3 * fast_setup, "fast_ratio": fast_iter / floor_s}
 
 
 def print_table(title: str, rows: list[dict]) -> None:
@@ -223,7 +259,11 @@ def main() -> None:
     print_table(f"Throughput: {args.pairs} pairs of {args.throughput_split}, N={args.n}",
                 throughput)
     magsac, plain, accel = throughput[0], throughput[1], throughput[2]
+    fast_accel = throughput[-1]
     goals["ihls_speedup_vs_magsac"] = plain["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["ihls_fast_accel_speedup_vs_magsac"] = fast_accel["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["ihls_fast_accel_sampson_over_magsac"] = (fast_accel["median_inlier_sampson_px"]
+                                                    / magsac["median_inlier_sampson_px"])
     goals["ihls_accel_speedup_vs_magsac"] = accel["pairs_per_s"] / magsac["pairs_per_s"]
     goals["ihls_accel_sampson_over_magsac"] = (accel["median_inlier_sampson_px"]
                                                / magsac["median_inlier_sampson_px"])
@@ -245,10 +285,19 @@ def main() -> None:
                           {"metric": "IHLS (accelerate) / MAGSAC++ median inlier Sampson "
                                      "(goal <= 1.05)",
                            "value": goals["ihls_accel_sampson_over_magsac"]},
+                          {"metric": "IHLS epipolar fast path (accelerate) pairs/s / "
+                                     "MAGSAC++ (goal >= 10)",
+                           "value": goals["ihls_fast_accel_speedup_vs_magsac"]},
+                          {"metric": "IHLS epipolar fast path (accelerate) / MAGSAC++ median "
+                                     "inlier Sampson (goal <= 1.05)",
+                           "value": goals["ihls_fast_accel_sampson_over_magsac"]},
                           {"metric": "IHLS per iteration / (gram + eigh) (goal <= 2)",
                            "value": goals["per_iter_over_gram_eigh"]},
                           {"metric": "IHLS accelerate per iteration / (gram + eigh) (goal <= 2)",
-                           "value": limit["ratio_accel"]}])
+                           "value": limit["ratio_accel"]},
+                          {"metric": "IHLS epipolar fast path per iteration / dense (gram + "
+                                     "eigh) (report)",
+                           "value": limit["fast_ratio"]}])
     report = {"device": str(device), "torch": torch.__version__, "cv2": cv2.__version__,
               "platform": platform.platform(), "threads": torch.get_num_threads(),
               "args": {k: str(v) for k, v in vars(args).items()},
