@@ -1,6 +1,8 @@
 # GeometryHead: g_init -> weighted 8-point F_0 -> M x (r_epi -> g_ref -> IHLS)
 _target_: twoview.models.GeometryHead
 iterations: 2
+# refinement steps at validation/test (shared g_ref weights); null = iterations
+eval_iterations: null
 mode: fundamental
 use_tau: true
 g_init:

@@ -60,3 +60,22 @@ def test_eval_iterations_validation_and_repr():
     head = _head(eval_iterations=0).eval()
     assert head.num_steps == 0 and "eval_iterations=0" in repr(head)
     assert _head(None).eval().num_steps == 2
+
+
+def test_learned_estimator_sets_the_test_time_steps(batch):
+    """build("learned", eval_iterations=M) runs M steps: M = 0 returns the head's F_0."""
+    from twoview.estimators import build
+
+    torch.set_num_threads(1)
+    head = _head(eval_iterations=None)
+    with pytest.raises(ValueError, match="eval_iterations"):
+        build("learned", head=head, eval_iterations=-2)
+    est = build("learned", head=head, eval_iterations=0)
+    assert head.eval_iterations == 0 and head.training  # the train/eval flag is restored
+    results = est.estimate_batch(batch)
+    with torch.no_grad():
+        F0 = _run(head.eval(), batch)["F"][0].double()
+    for i, res in enumerate(results):
+        torch.testing.assert_close(torch.from_numpy(res.F), F0[i])
+    build("learned", head=head, eval_iterations=3)
+    assert head.num_steps == 3

@@ -40,6 +40,9 @@ class LearnedEstimator(Estimator):
         device: device the head runs on.
         mode: "fundamental" or "essential" (see above).
         inlier_threshold: weight above which a match votes in the cheirality check.
+        eval_iterations: if given, the number of refinement steps the head runs here (sets
+            ``head.eval_iterations``; its g_ref is shared across steps, so any M >= 0 is the
+            same model); None keeps the head's own setting.
     """
 
     name = "learned"
@@ -47,10 +50,16 @@ class LearnedEstimator(Estimator):
 
     def __init__(
         self, head: nn.Module, device: str | torch.device = "cpu", mode: str = "fundamental",
-        inlier_threshold: float = 0.5,
+        inlier_threshold: float = 0.5, eval_iterations: int | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
+        if eval_iterations is not None:
+            if int(eval_iterations) < 0:
+                raise ValueError(f"eval_iterations must be >= 0 or None; got {eval_iterations}")
+            if not hasattr(head, "eval_iterations"):
+                raise ValueError("eval_iterations: the head has no eval_iterations setting")
+            head.eval_iterations = int(eval_iterations)
         self.device = torch.device(device)
         self.head = head.to(self.device)
         self.mode = mode
@@ -59,7 +68,7 @@ class LearnedEstimator(Estimator):
     @classmethod
     def from_checkpoint(
         cls, path: str | Path, device: str | torch.device = "cpu", mode: str = "fundamental",
-        inlier_threshold: float | None = None,
+        inlier_threshold: float | None = None, eval_iterations: int | None = None,
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
@@ -69,6 +78,7 @@ class LearnedEstimator(Estimator):
             mode: see the class docstring.
             inlier_threshold: None uses the module's ``inlier_threshold`` hyperparameter
                 (0.5 when absent).
+            eval_iterations: see the class docstring.
 
         Raises:
             FileNotFoundError: if ``path`` does not exist (the message names it).
@@ -81,7 +91,8 @@ class LearnedEstimator(Estimator):
         module = load_head_module(path, map_location=device)
         if inlier_threshold is None:
             inlier_threshold = float(getattr(module, "hparams", {}).get("inlier_threshold", 0.5))
-        est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold)
+        est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold,
+                  eval_iterations=eval_iterations)
         est.checkpoint = str(path)
         return est
 
@@ -187,7 +198,7 @@ class LearnedEstimator(Estimator):
 def build_learned(
     ckpt: str | Path | None = None, head: nn.Module | None = None,
     device: str | torch.device = "cpu", mode: str = "fundamental",
-    inlier_threshold: float | None = None,
+    inlier_threshold: float | None = None, eval_iterations: int | None = None,
 ) -> LearnedEstimator:
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
@@ -199,6 +210,8 @@ def build_learned(
         raise ValueError("build('learned', ...): pass exactly one of ckpt=PATH or head=module")
     if ckpt is not None:
         return LearnedEstimator.from_checkpoint(ckpt, device=device, mode=mode,
-                                                inlier_threshold=inlier_threshold)
+                                                inlier_threshold=inlier_threshold,
+                                                eval_iterations=eval_iterations)
     thr = 0.5 if inlier_threshold is None else inlier_threshold
-    return LearnedEstimator(head, device=device, mode=mode, inlier_threshold=thr)
+    return LearnedEstimator(head, device=device, mode=mode, inlier_threshold=thr,
+                            eval_iterations=eval_iterations)
