@@ -5,9 +5,8 @@ from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
-from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
-from twoview.runner import UsageError, evaluate_benchmark
+from twoview.runner import evaluate_benchmark, one_line_errors
 
 CONF = Path(__file__).resolve().parent / "conf"
 
@@ -24,14 +23,8 @@ def _check_choices(argv: list[str]) -> None:
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    try:
+    with one_line_errors("eval.py"):
         evaluate_benchmark(cfg)
-    except UsageError as err:
-        sys.exit(f"eval.py: {err}")
-    except (MissingMandatoryValue, InterpolationToMissingValueError) as err:
-        reason = str(err).splitlines()[0]
-        sys.exit(f"eval.py: a required setting is missing ({reason}); set it on the "
-                 "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
 
 
 if __name__ == "__main__":

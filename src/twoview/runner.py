@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 import os
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -233,6 +235,22 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
 
 class UsageError(Exception):
     """A user-facing configuration problem, reported by the entry points as one line."""
+
+
+@contextmanager
+def one_line_errors(prog: str) -> Iterator[None]:
+    """Turn configuration problems into a one-line exit message of ``prog`` (no traceback):
+    a :class:`UsageError`, or a required (``???``) setting left unset."""
+    from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
+
+    try:
+        yield
+    except UsageError as err:
+        sys.exit(f"{prog}: {err}")
+    except (MissingMandatoryValue, InterpolationToMissingValueError) as err:
+        reason = str(err).splitlines()[0]
+        sys.exit(f"{prog}: a required setting is missing ({reason}); set it on the "
+                 "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
 
 
 def build_estimator(cfg: DictConfig) -> Any:

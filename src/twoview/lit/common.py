@@ -12,7 +12,13 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
 from twoview.data import collate_pairs
-from twoview.geometry import normalize_keypoints, skew, symmetric_epipolar_distance
+from twoview.geometry import (
+    normalize_keypoints,
+    pose_from_fundamental,
+    relative_pose_error,
+    skew,
+    symmetric_epipolar_distance,
+)
 
 OPTIMIZERS = ("adam", "adamw")
 
@@ -39,6 +45,36 @@ def optimizer_with_warmup(
 
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
     return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+
+@torch.no_grad()
+def final_pose_errors(
+    out: dict[str, Any], matches: dict[str, Any], batch: dict[str, Any], inlier_threshold: float,
+    min_matches: int = 0,
+) -> tuple[Tensor, Tensor]:
+    """(err_R, err_t) in degrees of a head's final estimate F_M, each (B,); inf on failure.
+
+    Valid matches whose final weight exceeds ``inlier_threshold`` vote in the cheirality
+    check (all valid matches when fewer than 5 do). A non-finite F, or fewer than
+    ``min_matches`` valid matches, is a failure.
+
+    Args:
+        out: the head's output (``F`` and ``weights`` lists).
+        matches: ``x0``, ``x1`` (B, N, 2) and ``mask`` (B, N) the head ran on.
+        batch: ``K0``, ``K1`` (B, 3, 3) and ``T_0to1`` (B, 4, 4).
+        inlier_threshold: weight threshold of the vote.
+        min_matches: fewer valid matches than this count as a failure.
+    """
+    F, mask = out["F"][-1], matches["mask"]
+    vote = mask & (out["weights"][-1] > inlier_threshold)
+    vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
+    R, t = pose_from_fundamental(F, batch["K0"], batch["K1"], matches["x0"], matches["x1"],
+                                 vote)
+    T = batch["T_0to1"].double()
+    err_R, err_t = relative_pose_error(R.double(), t.double(), T[:, :3, :3], T[:, :3, 3])
+    bad = ~torch.isfinite(F).flatten(1).all(-1) | (mask.sum(-1) < min_matches)
+    inf = torch.full_like(err_R, float("inf"))
+    return torch.where(bad, inf, err_R), torch.where(bad, inf, err_t)
 
 
 @torch.no_grad()

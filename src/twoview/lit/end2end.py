@@ -9,8 +9,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
-from twoview.geometry import pose_from_fundamental, relative_pose_error
-from twoview.lit.common import PoseAUCLogging, match_precision, optimizer_with_warmup, plain
+from twoview.lit.common import (
+    PoseAUCLogging,
+    final_pose_errors,
+    match_precision,
+    optimizer_with_warmup,
+    plain,
+)
 from twoview.metrics import PoseAUC
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
@@ -211,21 +216,11 @@ class EndToEndModule(PoseAUCLogging):
         self.log("train/solver_iters", out["iterations"].double().mean(), batch_size=size)
         return total
 
-    @torch.no_grad()
     def pose_errors(self, batch: dict[str, Any], matches: dict[str, Tensor],
                     out: dict[str, Any]) -> tuple[Tensor, Tensor]:
         """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
-        F = out["F"][-1]
-        mask = matches["mask"]
-        vote = mask & (out["weights"][-1] > self.hparams.inlier_threshold)
-        vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
-        R, t = pose_from_fundamental(F, batch["K0"], batch["K1"], matches["x0"],
-                                     matches["x1"], vote)
-        T = batch["T_0to1"].double()
-        err_R, err_t = relative_pose_error(R.double(), t.double(), T[:, :3, :3], T[:, :3, 3])
-        bad = ~torch.isfinite(F).flatten(1).all(-1) | (mask.sum(-1) < MIN_MATCHES)
-        inf = torch.full_like(err_R, float("inf"))
-        return torch.where(bad, inf, err_R), torch.where(bad, inf, err_t)
+        return final_pose_errors(out, matches, batch, self.hparams.inlier_threshold,
+                                 MIN_MATCHES)
 
     def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
         size = batch["image0"].shape[0]

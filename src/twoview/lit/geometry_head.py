@@ -4,23 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch import Tensor
 
-from twoview.geometry import pose_from_fundamental, relative_pose_error
-from twoview.lit.common import PoseAUCLogging
+from twoview.lit.common import PoseAUCLogging, final_pose_errors, optimizer_with_warmup, plain
 from twoview.metrics import PoseAUC
 
 MODEL_KEYS = ("x0", "x1", "tau", "mask", "K0", "K1")
-
-
-def _plain(cfg: Any) -> Any:
-    """DictConfig -> plain containers, so checkpoints hold only weights-only-safe types."""
-    if isinstance(cfg, DictConfig):
-        return OmegaConf.to_container(cfg, resolve=True)
-    return cfg
 
 
 class GeometryHeadModule(PoseAUCLogging):
@@ -50,7 +41,7 @@ class GeometryHeadModule(PoseAUCLogging):
     ) -> None:
         super().__init__()
         self.save_hyperparameters({
-            "model": _plain(model), "loss": _plain(loss), "lr": lr,
+            "model": plain(model), "loss": plain(loss), "lr": lr,
             "weight_decay": weight_decay, "warmup_steps": warmup_steps,
             "inlier_threshold": inlier_threshold,
         })
@@ -78,19 +69,9 @@ class GeometryHeadModule(PoseAUCLogging):
         total, _ = self._shared_step(batch, "train")
         return total
 
-    @torch.no_grad()
     def pose_errors(self, batch: dict[str, Any], out: dict[str, Any]) -> tuple[Tensor, Tensor]:
         """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
-        F = out["F"][-1]
-        vote = batch["mask"] & (out["weights"][-1] > self.hparams.inlier_threshold)
-        vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, batch["mask"])
-        R, t = pose_from_fundamental(F, batch["K0"], batch["K1"], batch["x0"], batch["x1"], vote)
-        T = batch["T_0to1"]
-        err_R, err_t = relative_pose_error(R.double(), t.double(), T[:, :3, :3].double(),
-                                           T[:, :3, 3].double())
-        bad = ~torch.isfinite(F).all(-1).all(-1)
-        inf = torch.full_like(err_R, float("inf"))
-        return torch.where(bad, inf, err_R), torch.where(bad, inf, err_t)
+        return final_pose_errors(out, batch, batch, self.hparams.inlier_threshold)
 
     def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
         _, out = self._shared_step(batch, stage)
@@ -104,13 +85,5 @@ class GeometryHeadModule(PoseAUCLogging):
         self._eval_step(batch, "test", self.test_auc)
 
     def configure_optimizers(self) -> dict[str, Any]:
-        optimizer = torch.optim.Adam(self.parameters(), lr=self.hparams.lr,
-                                     weight_decay=self.hparams.weight_decay)
-        warmup = max(int(self.hparams.warmup_steps), 0)
-
-        def factor(step: int) -> float:
-            return 1.0 if warmup == 0 else min(1.0, (step + 1) / warmup)
-
-        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
-        return {"optimizer": optimizer,
-                "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+        return optimizer_with_warmup(self.parameters(), "adam", self.hparams.lr,
+                                     self.hparams.weight_decay, self.hparams.warmup_steps)

@@ -2,22 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch.utils.data import Dataset
 
 from twoview.data.supervised import WithGTMatches
-from twoview.lit.common import SplitLoaders
-
-
-def _plain(cfg: dict | DictConfig | None) -> dict[str, Any] | None:
-    if cfg is None:
-        return None
-    if isinstance(cfg, DictConfig):
-        return OmegaConf.to_container(cfg, resolve=True)
-    return dict(cfg)
+from twoview.lit.common import SplitLoaders, plain
 
 
 class ImagePairDataModule(SplitLoaders):
@@ -54,7 +44,7 @@ class ImagePairDataModule(SplitLoaders):
     ) -> None:
         super().__init__()
         self.root, self.index = root, index
-        self.dataset_cfgs = {"train": _plain(train), "val": _plain(val), "test": _plain(test)}
+        self.dataset_cfgs = {"train": plain(train), "val": plain(val), "test": plain(test)}
         self.save_hyperparameters({**self.dataset_cfgs, "batch_size": batch_size,
                                    "num_workers": num_workers,
                                    "num_gt_matches": num_gt_matches, "seed": seed},
