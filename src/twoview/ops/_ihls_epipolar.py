@@ -30,13 +30,20 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from twoview.ops._ihls_forward import _AA_MEMORY, _TINY, _anderson
+from twoview.ops._ihls_forward import (
+    _AA_MEMORY,
+    _TINY,
+    FinishedPairs,
+    _anderson,
+    finishing,
+)
 from twoview.ops.ihls import (
     _DEGENERATE_RTOL,
     IHLSResult,
     _as_batch_param,
     _canonical_sign,
     _ImplicitIHLS,
+    check_start_and_stopping,
 )
 
 # the 6 distinct entries (i <= k) of a symmetric 3 x 3, and the index of entry (i, k)
@@ -178,10 +185,7 @@ def _iterate(
     """The compacting no-autograd loop of :func:`twoview.ops._ihls_forward.iterate_compact`
     on the tables; returns f, Gamma(f), iterations, active (max_iters hit), kkt."""
     batch, device = f_init.shape[0], f_init.device
-    f_out, gram_out = f_init.clone(), f_init.new_zeros(batch, 9, 9)
-    iterations = torch.zeros(batch, dtype=torch.int64, device=device)
-    kkt = torch.full((batch,), float("inf"), dtype=torch.float64, device=device)
-    active = torch.ones(batch, dtype=torch.bool, device=device)
+    outputs = FinishedPairs(f_init, 9)
     idx = torch.arange(batch, device=device)
     f_w = f_init.clone()
     weights, obj = robust(tab.residual(f_w), tab.buf["q"])
@@ -193,15 +197,9 @@ def _iterate(
     for step in range(max_iters + 1):
         gram = tab.gram(weights)
         kkt_w, lam, trace = _kkt(gram, f_w)
-        if step == max_iters:
-            newly_done = running
-        else:
-            newly_done = kkt_w <= tol if all_running else running & (kkt_w <= tol)
+        newly_done = finishing(step, max_iters, kkt_w, tol, running, all_running)
         if bool(newly_done.any()):
-            out = idx[newly_done]
-            f_out[out], gram_out[out] = f_w[newly_done], gram[newly_done]
-            kkt[out], iterations[out] = kkt_w[newly_done], it_w[newly_done]
-            active[out] = kkt_w[newly_done] > tol
+            outputs.retire(newly_done, idx, f_w, gram, kkt_w, it_w, tol)
             running = running & ~newly_done
             n_running = int(running.sum())
             if n_running == 0:
@@ -225,7 +223,7 @@ def _iterate(
             f_w = f_mm
             weights, obj = robust(tab.residual(f_w), tab.buf["q"])
         it_w += 1 if all_running else running
-    return f_out, gram_out, iterations, active, kkt
+    return outputs.result()
 
 
 def _accelerated_step(
@@ -390,18 +388,9 @@ def _check_epipolar(
         raise ValueError(f"{name}: weights must be floating point, got {weights.dtype}")
     elif not bool(torch.isfinite(weights).all()):
         raise ValueError(f"{name}: weights contain non-finite values (NaN or inf)")
-    if f0 is not None:
-        if f0.shape in ((batch, 3, 3),):
-            f0 = f0.reshape(batch, 9)
-        if f0.shape != (batch, 9):
-            raise ValueError(f"{name}: f0 must have shape {(batch, 9)} or {(batch, 3, 3)}, "
-                             f"got {tuple(f0.shape)}")
-        if not bool(torch.isfinite(f0).all()):
-            raise ValueError(f"{name}: f0 contains non-finite values (NaN or inf)")
-    if max_iters < 0:
-        raise ValueError(f"{name}: max_iters must be >= 0, got {max_iters}")
-    if tol < 0:
-        raise ValueError(f"{name}: tol must be >= 0, got {tol}")
+    if f0 is not None and f0.shape == (batch, 3, 3):
+        f0 = f0.reshape(batch, 9)
+    check_start_and_stopping(name, f0, (batch, 9), max_iters, tol)
     if step not in ("inverse", "eigh"):
         raise ValueError(f"{name}: step must be 'inverse' or 'eigh', got {step!r}")
     return weights, f0

@@ -124,6 +124,44 @@ def _anderson(xs: list[Tensor], gs: list[Tensor]) -> Tensor:
     return f / f.norm(dim=-1, keepdim=True).clamp_min(_TINY)
 
 
+class FinishedPairs:
+    """Per-pair outputs of the compacting loops, written as each pair finishes.
+
+    Args:
+        f_init: (B, d) start (also the output of a pair that never runs).
+        dim: d.
+    """
+
+    def __init__(self, f_init: Tensor, dim: int) -> None:
+        batch, device = f_init.shape[0], f_init.device
+        self.f = f_init.clone()
+        self.gram = f_init.new_zeros(batch, dim, dim)
+        self.iterations = torch.zeros(batch, dtype=torch.int64, device=device)
+        self.kkt = torch.full((batch,), float("inf"), dtype=torch.float64, device=device)
+        self.active = torch.ones(batch, dtype=torch.bool, device=device)
+
+    def retire(self, done: Tensor, idx: Tensor, f: Tensor, gram: Tensor, kkt: Tensor,
+               iterations: Tensor, tol: float) -> None:
+        """Write the working-set pairs where ``done`` (W,) is True; ``idx`` (W,) maps the
+        working set to the batch. ``active`` stays True where the pair did not converge."""
+        out = idx[done]
+        self.f[out], self.gram[out] = f[done], gram[done]
+        self.kkt[out], self.iterations[out] = kkt[done], iterations[done]
+        self.active[out] = kkt[done] > tol
+
+    def result(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """f (B, d), Gamma(f) (B, d, d), iterations (B,), active (B,), kkt (B,)."""
+        return self.f, self.gram, self.iterations, self.active, self.kkt
+
+
+def finishing(step: int, max_iters: int, kkt: Tensor, tol: float, running: Tensor,
+              all_running: bool) -> Tensor:
+    """(W,) bool: working-set pairs that finish at this step (converged, or out of steps)."""
+    if step == max_iters:
+        return running
+    return kkt <= tol if all_running else running & (kkt <= tol)
+
+
 def iterate_compact(
     A: Tensor, p: Tensor, eps: Tensor, f_init: Tensor, max_iters: int, tol: float,
     accelerate: bool = False,
@@ -142,11 +180,7 @@ def iterate_compact(
         was hit), kkt (B,).
     """
     batch, _, dim = A.shape
-    f_out = f_init.clone()
-    gram_out = torch.zeros(batch, dim, dim, dtype=A.dtype, device=A.device)
-    iterations = torch.zeros(batch, dtype=torch.int64, device=A.device)
-    kkt = torch.full((batch,), float("inf"), dtype=torch.float64, device=A.device)
-    active = torch.ones(batch, dtype=torch.bool, device=A.device)
+    outputs = FinishedPairs(f_init, dim)
     idx = torch.arange(batch, device=A.device)
     A_w, At_w, f_w = A, A.transpose(1, 2).contiguous(), f_init.clone()
     weigh = _Weights(p, eps)
@@ -159,15 +193,9 @@ def iterate_compact(
     for step in range(max_iters + 1):
         gram = torch.bmm(At_w * weights, A_w)
         kkt_w = relative_kkt(gram, f_w)
-        if step == max_iters:
-            newly_done = running
-        else:
-            newly_done = kkt_w <= tol if all_running else running & (kkt_w <= tol)
+        newly_done = finishing(step, max_iters, kkt_w, tol, running, all_running)
         if bool(newly_done.any()):
-            out = idx[newly_done]
-            f_out[out], gram_out[out] = f_w[newly_done], gram[newly_done]
-            kkt[out], iterations[out] = kkt_w[newly_done], it_w[newly_done]
-            active[out] = kkt_w[newly_done] > tol
+            outputs.retire(newly_done, idx, f_w, gram, kkt_w, it_w, tol)
             running = running & ~newly_done
             n_running = int(running.sum())
             if n_running == 0:
@@ -191,7 +219,7 @@ def iterate_compact(
         # pairs that finished but are still in the working set keep iterating harmlessly:
         # their outputs were written when they finished
         it_w += 1 if all_running else running
-    return f_out, gram_out, iterations, active, kkt
+    return outputs.result()
 
 
 def _accelerated_step(

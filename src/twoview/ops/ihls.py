@@ -165,18 +165,26 @@ def _check_inputs(
         raise ValueError(f"ihls: A must have d >= 2 columns, got shape {tuple(A.shape)}")
     if not bool(torch.isfinite(A).all()):
         raise ValueError("ihls: A contains non-finite values (NaN or inf)")
-    if f0 is not None:
-        if f0.shape != (batch, dim):
-            raise ValueError(f"ihls: f0 must have shape {(batch, dim)}, got {tuple(f0.shape)}")
-        if not bool(torch.isfinite(f0).all()):
-            raise ValueError("ihls: f0 contains non-finite values (NaN or inf)")
-    if max_iters < 0:
-        raise ValueError(f"ihls: max_iters must be >= 0, got {max_iters}")
-    if tol < 0:
-        raise ValueError(f"ihls: tol must be >= 0, got {tol}")
+    check_start_and_stopping("ihls", f0, (batch, dim), max_iters, tol)
     if backward not in ("implicit", "unrolled"):
         raise ValueError(f"ihls: backward must be 'implicit' or 'unrolled', got {backward!r}")
     return batch, dim
+
+
+def check_start_and_stopping(
+    name: str, f0: Tensor | None, shape: tuple[int, int], max_iters: int, tol: float
+) -> None:
+    """ValueError naming ``name`` unless f0 (if given) is finite with ``shape``, max_iters
+    >= 0 and tol >= 0 (the checks every IHLS entry point shares)."""
+    if f0 is not None:
+        if f0.shape != shape:
+            raise ValueError(f"{name}: f0 must have shape {shape}, got {tuple(f0.shape)}")
+        if not bool(torch.isfinite(f0).all()):
+            raise ValueError(f"{name}: f0 contains non-finite values (NaN or inf)")
+    if max_iters < 0:
+        raise ValueError(f"{name}: max_iters must be >= 0, got {max_iters}")
+    if tol < 0:
+        raise ValueError(f"{name}: tol must be >= 0, got {tol}")
 
 
 def _as_batch_param(value: float | Tensor, name: str, batch: int, device) -> Tensor:
