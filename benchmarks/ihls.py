@@ -111,9 +111,24 @@ def median_inlier_sampson(batch: dict, F: torch.Tensor, ok: np.ndarray) -> float
     return float(np.median(per_pair))
 
 
+def plain_limit(A: torch.Tensor, eps: float, f0: torch.Tensor | None = None) -> torch.Tensor:
+    """Plain IHLS run to convergence (tol 1e-12), from the LSQ start or from f0: (B, 9)."""
+    return ihls_solve(A, 0.5, eps, f0, max_iters=5000, tol=1e-12).f
+
+
+def other_minimum(A: torch.Tensor, eps: float, f: torch.Tensor, ref: torch.Tensor) -> int:
+    """Pairs whose f (normalised frame) leads plain IHLS to another minimum than ``ref``,
+    the plain limit from the LSQ start; a stopping error at tol 1e-8 does not count."""
+    f_lim = plain_limit(A, eps, f.to(A.dtype))
+    dist = torch.minimum((f_lim - ref).norm(dim=-1), (f_lim + ref).norm(dim=-1))
+    return int((dist > 1e-6).sum())
+
+
 def bench_throughput(args, device) -> list[dict]:
     batch = synthetic_batch(args.pairs, args.n, args.throughput_split, seed=2)
     x0, x1 = batch["x0"].numpy().astype(np.float64), batch["x1"].numpy().astype(np.float64)
+    A_ref = normalised_design(batch, device)[0]
+    ref = plain_limit(A_ref, args.eps)
     rows = []
 
     F_cv = np.zeros((args.pairs, 3, 3))
@@ -126,15 +141,17 @@ def bench_throughput(args, device) -> list[dict]:
     elapsed = time.perf_counter() - start
     rows.append({"method": "MAGSAC++ (cv2, per pair)", "pairs_per_s": args.pairs / elapsed,
                  "ms_per_pair": 1e3 * elapsed / args.pairs, "mean_iters": float("nan"),
-                 "pairs_over_60_iters": "", "converged": float("nan"),
+                 "max_iters": "", "pairs_over_60_iters": "", "converged": float("nan"),
                  "median_inlier_sampson_px": median_inlier_sampson(batch, torch.from_numpy(F_cv),
-                                                                   ok_cv)})
+                                                                   ok_cv),
+                 "pairs_at_other_minimum": ""})
 
     # name: (eps schedule, accelerate); every solve uses max_iters=100, tol=1e-8 (the
     # public default tol) on the relative KKT residual; the timing includes the Hartley
     # normalisation and the design matrix
     schedules = {"IHLS (batched, LSQ start)": ((args.eps,), False),
                  "IHLS (batched, LSQ start, accelerate=True)": ((args.eps,), True),
+                 "IHLS (batched, LSQ start, accelerate='newton')": ((args.eps,), "newton"),
                  "IHLS (batched, eps continuation)": ((1e-2, 1e-3, 1e-4, 1e-5, args.eps), False)}
     for name, (schedule, accelerate) in schedules.items():
         result = {}
@@ -148,7 +165,7 @@ def bench_throughput(args, device) -> list[dict]:
                 f, iters = res.f, iters + res.iterations
             result.update(F=denormalise(f, T0, T1), res=res, iters=iters)
 
-        rows.append(_solve_row(name, solve, result, batch, args, device))
+        rows.append(_solve_row(name, solve, result, batch, args, device, A_ref, ref))
 
     # the Kronecker-structured fast path: same problem and stopping rule; the timing
     # includes the Hartley normalisation and the per-point tables (built inside the solve)
@@ -164,19 +181,22 @@ def bench_throughput(args, device) -> list[dict]:
                                       accelerate=accelerate)
             result.update(F=denormalise(res.f, T0, T1), res=res, iters=res.iterations)
 
-        rows.append(_solve_row(name, solve_fast, result, batch, args, device))
+        rows.append(_solve_row(name, solve_fast, result, batch, args, device, A_ref, ref))
     return rows
 
 
-def _solve_row(name: str, solve, result: dict, batch: dict, args, device) -> dict:
+def _solve_row(name: str, solve, result: dict, batch: dict, args, device,
+               A_ref: torch.Tensor, ref: torch.Tensor) -> dict:
     elapsed = timed(solve, args.repeats, device)
     ok = result["res"].converged.cpu().numpy()
     iters = result["iters"].double()
     return {"method": name, "pairs_per_s": args.pairs / elapsed,
             "ms_per_pair": 1e3 * elapsed / args.pairs, "mean_iters": float(iters.mean()),
-            "pairs_over_60_iters": int((iters > 60).sum()), "converged": float(ok.mean()),
+            "max_iters": int(iters.max()), "pairs_over_60_iters": int((iters > 60).sum()),
+            "converged": float(ok.mean()),
             "median_inlier_sampson_px": median_inlier_sampson(batch, result["F"],
-                                                              np.ones_like(ok))}
+                                                              np.ones_like(ok)),
+            "pairs_at_other_minimum": other_minimum(A_ref, args.eps, result["res"].f, ref)}
 
 
 def bench_machine_limit(args, device) -> dict:
@@ -189,6 +209,11 @@ def bench_machine_limit(args, device) -> dict:
     per_iter_acc = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0,
                                             accelerate=True),
                          args.repeats, device) / (iters + 1)
+    # accelerate="newton" with tol=0: pairs keep trying Newton steps once converged, so
+    # this is about the per-step cost of its Newton phase, not of a typical solve
+    per_iter_newton = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0,
+                                               accelerate="newton"),
+                            args.repeats, device) / (iters + 1)
     p = torch.full((args.batch,), 0.5, dtype=torch.float64, device=device)
     eps = torch.full((args.batch,), 1e-6, dtype=torch.float64, device=device)
     f = torch.linalg.eigh(A.mT @ A)[1][..., 0]
@@ -212,8 +237,9 @@ def bench_machine_limit(args, device) -> dict:
     fast_iter = (timed(fast(iters), args.repeats, device) - fast_setup) / iters
     fast_iter_acc = (timed(fast(iters, True), args.repeats, device) - fast_setup) / iters
     return {"ihls_ms_per_iter": 1e3 * per_iter, "ihls_accel_ms_per_iter": 1e3 * per_iter_acc,
+            "ihls_newton_ms_per_iter": 1e3 * per_iter_newton,
             "gram_plus_eigh_ms": 1e3 * floor_s, "ratio": per_iter / floor_s,
-            "ratio_accel": per_iter_acc / floor_s,
+            "ratio_accel": per_iter_acc / floor_s, "ratio_newton": per_iter_newton / floor_s,
             "fast_ms_per_iter": 1e3 * fast_iter, "fast_accel_ms_per_iter": 1e3 * fast_iter_acc,
             "fast_setup_ms": 1e3 * fast_setup, "fast_ratio": fast_iter / floor_s}
 
@@ -258,8 +284,11 @@ def main() -> None:
     throughput = bench_throughput(args, device)
     print_table(f"Throughput: {args.pairs} pairs of {args.throughput_split}, N={args.n}",
                 throughput)
-    magsac, plain, accel = throughput[0], throughput[1], throughput[2]
-    fast_accel = throughput[-1]
+    by_name = {r["method"]: r for r in throughput}
+    magsac, plain = by_name["MAGSAC++ (cv2, per pair)"], by_name["IHLS (batched, LSQ start)"]
+    accel = by_name["IHLS (batched, LSQ start, accelerate=True)"]
+    newton = by_name["IHLS (batched, LSQ start, accelerate='newton')"]
+    fast_accel = by_name["IHLS epipolar fast path (LSQ start, accelerate=True)"]
     goals["ihls_speedup_vs_magsac"] = plain["pairs_per_s"] / magsac["pairs_per_s"]
     goals["ihls_fast_accel_speedup_vs_magsac"] = fast_accel["pairs_per_s"] / magsac["pairs_per_s"]
     goals["ihls_fast_accel_sampson_over_magsac"] = (fast_accel["median_inlier_sampson_px"]
@@ -267,6 +296,10 @@ def main() -> None:
     goals["ihls_accel_speedup_vs_magsac"] = accel["pairs_per_s"] / magsac["pairs_per_s"]
     goals["ihls_accel_sampson_over_magsac"] = (accel["median_inlier_sampson_px"]
                                                / magsac["median_inlier_sampson_px"])
+    goals["ihls_newton_speedup_vs_magsac"] = newton["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["ihls_newton_sampson_over_magsac"] = (newton["median_inlier_sampson_px"]
+                                                / magsac["median_inlier_sampson_px"])
+    goals["ihls_newton_other_minimum"] = newton["pairs_at_other_minimum"]
 
     limit = bench_machine_limit(args, device)
     print_table(f"Machine limit: B={args.batch}, N={args.n}", [limit])
@@ -285,6 +318,14 @@ def main() -> None:
                           {"metric": "IHLS (accelerate) / MAGSAC++ median inlier Sampson "
                                      "(goal <= 1.05)",
                            "value": goals["ihls_accel_sampson_over_magsac"]},
+                          {"metric": "IHLS (LSQ start, newton) pairs/s / MAGSAC++ (goal >= 10)",
+                           "value": goals["ihls_newton_speedup_vs_magsac"]},
+                          {"metric": "IHLS (newton) / MAGSAC++ median inlier Sampson "
+                                     "(goal <= 1.05)",
+                           "value": goals["ihls_newton_sampson_over_magsac"]},
+                          {"metric": "IHLS (newton) pairs at another minimum than plain IHLS "
+                                     "(goal 0)",
+                           "value": goals["ihls_newton_other_minimum"]},
                           {"metric": "IHLS epipolar fast path (accelerate) pairs/s / "
                                      "MAGSAC++ (goal >= 10)",
                            "value": goals["ihls_fast_accel_speedup_vs_magsac"]},
@@ -295,6 +336,8 @@ def main() -> None:
                            "value": goals["per_iter_over_gram_eigh"]},
                           {"metric": "IHLS accelerate per iteration / (gram + eigh) (goal <= 2)",
                            "value": limit["ratio_accel"]},
+                          {"metric": "IHLS newton per iteration, tol=0 / (gram + eigh) (report)",
+                           "value": limit["ratio_newton"]},
                           {"metric": "IHLS epipolar fast path per iteration / dense (gram + "
                                      "eigh) (report)",
                            "value": limit["fast_ratio"]}])

@@ -6,6 +6,8 @@ Two pieces live here:
   (the implicit backward and inference), and
 * the optional safeguarded Anderson acceleration of the majorise-minimise (MM) map.
 
+The loop also runs the safeguarded Newton tail of :mod:`twoview.ops._ihls_newton`.
+
 Safeguard. Every accelerated step evaluates two candidates with one pass over ``A``: the
 plain MM step f_mm = u_min(Gamma(f_k)) and the Anderson extrapolation f_aa. f_aa is taken
 only when its robust objective sum((1 + r^2/eps)^(p/2)) is no larger than that of f_mm,
@@ -62,6 +64,14 @@ class _Weights:
     def compact(self, keep: Tensor) -> None:
         self.half_exp, self.half_p = self.half_exp[keep], self.half_p[keep]
         self.inv_eps = self.inv_eps[keep]
+
+    def select(self, rows: Tensor) -> _Weights:
+        """The weights of the pairs ``rows`` (index or mask), as a new object."""
+        new = object.__new__(_Weights)
+        new.special = self.special
+        new.half_exp, new.half_p = self.half_exp[rows], self.half_p[rows]
+        new.inv_eps = self.inv_eps[rows]
+        return new
 
     def objective(self, residual: Tensor) -> Tensor:
         """residual (B, c, N) -> objective sums (B, c); keeps (1 + s)^(1/2) for p = 0.5.
@@ -164,7 +174,7 @@ def finishing(step: int, max_iters: int, kkt: Tensor, tol: float, running: Tenso
 
 def iterate_compact(
     A: Tensor, p: Tensor, eps: Tensor, f_init: Tensor, max_iters: int, tol: float,
-    accelerate: bool = False,
+    accelerate: bool | str = False,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Forward iterations without autograd, computing only the pairs still running.
 
@@ -173,7 +183,9 @@ def iterate_compact(
 
     Args:
         A: (B, N, d) float64. p, eps: (B,) float64. f_init: (B, d) unit start.
-        accelerate: safeguarded Anderson acceleration (see the module docstring).
+        accelerate: False (plain MM), True or "anderson" (safeguarded Anderson, see the
+            module docstring) or "newton" (safeguarded Newton tail, see
+            :mod:`twoview.ops._ihls_newton`).
 
     Returns:
         f (B, d), Gamma(f) (B, d, d), iterations (B,), active (B,) (True where max_iters
@@ -190,6 +202,12 @@ def iterate_compact(
     all_running = True  # lets the common case skip the masking ops
     xs: list[Tensor] = []  # Anderson history: iterates and their MM images
     gs: list[Tensor] = []
+    anderson = accelerate in (True, "anderson")
+    newton = None
+    if accelerate == "newton":
+        from twoview.ops._ihls_newton import NewtonTail  # imports this module
+
+        newton = NewtonTail(p, eps, batch, dim)
     for step in range(max_iters + 1):
         gram = torch.bmm(At_w * weights, A_w)
         kkt_w = relative_kkt(gram, f_w)
@@ -207,12 +225,16 @@ def iterate_compact(
                 gram, idx, it_w, kkt_w = gram[keep], idx[keep], it_w[keep], kkt_w[keep]
                 weigh.compact(keep)
                 xs, gs = [x[keep] for x in xs], [g[keep] for g in gs]
+                if newton is not None:
+                    newton.compact(keep)
                 running = torch.ones(n_running, dtype=torch.bool, device=A.device)
                 all_running = True
         f_mm = u_min(gram)[0]
         f_mm = torch.where((f_mm * f_w).sum(-1, keepdim=True) < 0, -f_mm, f_mm)
-        if accelerate:
+        if anderson:
             f_w, weights = _accelerated_step(f_w, f_mm, kkt_w, xs, gs, At_w, weigh)
+        elif newton is not None:
+            f_w, weights = newton.step(f_w, f_mm, gram, kkt_w, At_w, weigh, running)
         else:
             f_w = f_mm
             weights = weigh(torch.bmm(f_w.unsqueeze(1), At_w), objective=False)[0]

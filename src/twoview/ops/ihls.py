@@ -27,6 +27,8 @@ from twoview.ops._ihls_backward import implicit_vjp, robust_weights
 from twoview.ops._ihls_forward import iterate_compact, relative_kkt, u_min
 
 Backward = Literal["implicit", "unrolled"]
+Accelerate = bool | Literal["anderson", "newton"]
+_ACCELERATE = (False, True, "anderson", "newton")
 
 # A second-smallest eigenvalue of Gamma below this fraction of trace(Gamma) means the
 # minimiser is not unique (too few or collinear rows): the pair is flagged degenerate.
@@ -62,7 +64,7 @@ def ihls(
     max_iters: int = 100,
     tol: float = 1e-8,
     backward: Backward = "implicit",
-    accelerate: bool = False,
+    accelerate: Accelerate = False,
 ) -> Tensor:
     """Robust homogeneous least squares; returns only the solution. See :func:`ihls_solve`.
 
@@ -74,7 +76,7 @@ def ihls(
         max_iters: maximum number of reweighting steps.
         tol: convergence threshold on the relative KKT residual.
         backward: "implicit" (IFT, memory independent of iterations) or "unrolled" (BPTT).
-        accelerate: safeguarded Anderson acceleration of the iterations (opt-in).
+        accelerate: False, True / "anderson" or "newton"; see :func:`ihls_solve`.
 
     Returns:
         f: (B, d) unit-norm solution, dtype of ``A``.
@@ -92,7 +94,7 @@ def ihls_solve(
     max_iters: int = 100,
     tol: float = 1e-8,
     backward: Backward = "implicit",
-    accelerate: bool = False,
+    accelerate: Accelerate = False,
 ) -> IHLSResult:
     """Robust homogeneous least squares with per-pair diagnostics.
 
@@ -111,13 +113,19 @@ def ihls_solve(
         tol: a pair stops when ||(I - f f^T) Gamma(f) f|| / trace(Gamma(f)) <= tol.
         backward: "implicit" (implicit function theorem, nothing from the iterations is
             stored) or "unrolled" (autograd through every iteration, the BPTT baseline).
-        accelerate: opt-in safeguarded Anderson acceleration of the reweighting steps,
-            implicit backward only. Once a pair's relative KKT residual is below 1e-5 each
-            step also tries an Anderson extrapolation of the last iterates and keeps it
-            only when its objective is no larger than the plain step's, so the objective
-            still decreases monotonically and the convergence test is unchanged; typically
-            2-3x fewer iterations. In flat, nonconvex regions it may stop at a different
+        accelerate: opt-in acceleration of the reweighting steps, implicit backward only;
+            the convergence test is unchanged and the objective still decreases
+            monotonically (each accelerated candidate is kept only when its objective is
+            no larger than the plain step's).
+            True or "anderson": once a pair's relative KKT residual is below 1e-5 each
+            step also tries an Anderson extrapolation of the last iterates; typically 2-3x
+            fewer iterations, but in flat, nonconvex regions it may stop at a different
             stationary point than plain IHLS (see :mod:`twoview.ops._ihls_forward`).
+            "newton": a pair follows the plain iterates until they are in the linear
+            regime of a minimum (relative KKT residual below 1e-4, steady MM steps), then
+            takes safeguarded Riemannian Newton steps where the tangent Hessian is positive
+            definite (see :mod:`twoview.ops._ihls_newton`): the same minima as plain IHLS
+            on the tested problems, converging quadratically to them instead of linearly.
 
     Returns:
         IHLSResult with f (B, d), iterations (B,), converged (B,), kkt_residual (B,),
@@ -125,11 +133,14 @@ def ihls_solve(
 
     Raises:
         ValueError: on wrong shapes, non-finite ``A`` or ``f0``, p outside (0, 2],
-            eps <= 0, an unknown ``backward``, or ``accelerate`` with "unrolled".
+            eps <= 0, an unknown ``backward`` or ``accelerate``, or ``accelerate`` with
+            "unrolled".
     """
     batch, dim = _check_inputs(A, f0, max_iters, tol, backward)
+    if not isinstance(accelerate, (bool, str)) or accelerate not in _ACCELERATE:
+        raise ValueError(f"ihls: accelerate must be one of {_ACCELERATE}, got {accelerate!r}")
     if accelerate and backward == "unrolled":
-        raise ValueError("ihls: accelerate=True needs backward='implicit'")
+        raise ValueError(f"ihls: accelerate={accelerate!r} needs backward='implicit'")
     p_b = _as_batch_param(p, "p", batch, A.device)
     eps_b = _as_batch_param(eps, "eps", batch, A.device)
     if bool((p_b <= 0).any() | (p_b > 2).any()):
@@ -163,7 +174,9 @@ def _check_inputs(
     batch, _, dim = A.shape
     if dim < 2:
         raise ValueError(f"ihls: A must have d >= 2 columns, got shape {tuple(A.shape)}")
-    if not bool(torch.isfinite(A).all()):
+    # amax/amin propagate NaN and carry +-inf: the same test as isfinite(A).all() in two
+    # reductions instead of a full boolean temporary (a few ms at the benchmark size)
+    if A.numel() and not bool(torch.isfinite(A.amax()) & torch.isfinite(A.amin())):
         raise ValueError("ihls: A contains non-finite values (NaN or inf)")
     check_start_and_stopping("ihls", f0, (batch, dim), max_iters, tol)
     if backward not in ("implicit", "unrolled"):
@@ -241,7 +254,7 @@ def _finish(
 
 def _iterate(
     A: Tensor, p: Tensor, eps: Tensor, f0: Tensor | None, max_iters: int, tol: float,
-    accelerate: bool = False,
+    accelerate: Accelerate = False,
 ) -> tuple[Tensor, IHLSResult]:
     """Forward iterations in float64, differentiable (the unrolled mode).
 
