@@ -5,6 +5,9 @@ iterations: 2
 eval_iterations: null
 mode: fundamental
 use_tau: true
+# F_0: null = the paper's weighted 8-point on all matches; a twoview.models.GuidedHypothesisInit
+# = gamma_0-guided hypothesize-and-verify, then a weighted 8-point on its consensus set
+init: null
 g_init:
   _target_: twoview.models.WeightNet
   in_channels: 8

@@ -4,6 +4,7 @@ Layering: ``models`` builds on ``ops`` and ``geometry`` only.
 """
 
 from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, GeometryHead
+from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
 from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, WeightNet
 
@@ -12,6 +13,7 @@ __all__ = [
     "REF_CHANNELS",
     "ContextNorm",
     "GeometryHead",
+    "GuidedHypothesisInit",
     "IHLSSolver",
     "MaskedBatchNorm1d",
     "WeightNet",

@@ -25,6 +25,7 @@ from twoview.geometry import (
     symmetric_epipolar_distance,
     weighted_eight_point,
 )
+from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
 from twoview.models.weightnet import WeightNet
 
@@ -79,6 +80,10 @@ class GeometryHead(nn.Module):
             learned estimator); None uses ``iterations``. g_ref is shared across steps, so
             running more steps at test time than in training is the same model, unrolled
             further.
+        init: optional :class:`~twoview.models.GuidedHypothesisInit`: F_0 from a
+            gamma_0-guided hypothesize-and-verify search and a weighted 8-point fit on its
+            consensus set instead of the weighted 8-point fit on all matches (None, the
+            paper's start).
     """
 
     def __init__(
@@ -91,6 +96,7 @@ class GeometryHead(nn.Module):
         residual_clamp: float = 25.0,
         use_tau: bool = True,
         eval_iterations: int | None = None,
+        init: GuidedHypothesisInit | None = None,
     ) -> None:
         super().__init__()
         if getattr(g_init, "in_channels", INIT_CHANNELS) != INIT_CHANNELS:
@@ -115,6 +121,7 @@ class GeometryHead(nn.Module):
         self.residual_clamp = float(residual_clamp)
         self.use_tau = bool(use_tau)
         self.eval_iterations = None if eval_iterations is None else int(eval_iterations)
+        self.init = init
 
     @property
     def num_steps(self) -> int:
@@ -217,7 +224,10 @@ class GeometryHead(nn.Module):
         base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
 
         gamma = self.g_init(base, m).to(f64) * w
-        Fc = weighted_eight_point(c0, c1, gamma)
+        if self.init is None:
+            Fc = weighted_eight_point(c0, c1, gamma)
+        else:
+            Fc, _ = self.init(c0, c1, T0, T1, x0d, x1d, gamma, m)
         frames, weights = [Fc], [gamma]
         rows = design_matrix(c0, c1)  # (B, N, 9)
         its, kkts, degs, convs = [], [], [], []

@@ -38,10 +38,10 @@ from torch import Tensor, nn
 from twoview.geometry import (
     fundamental_from_essential,
     normalize_points,
-    sampson_distance,
     skew,
     weighted_eight_point,
 )
+from twoview.geometry.hypotheses import msac_cost
 from twoview.losses import TwoViewLoss
 from twoview.models.baselines.dfe import weightnet_logits
 from twoview.models.head import INIT_CHANNELS
@@ -64,17 +64,10 @@ def msac_scores(
     Returns:
         (B, H) scores in [0, 1], float64; differentiable w.r.t. F.
     """
-    b, h = F.shape[:2]
-    n = x0.shape[1]
-    f64 = torch.float64
     m = (mask != 0).to(x0.device)
-    xe0 = x0.to(f64)[:, None].expand(b, h, n, 2).reshape(b * h, n, 2)
-    xe1 = x1.to(f64)[:, None].expand(b, h, n, 2).reshape(b * h, n, 2)
-    d2 = sampson_distance(xe0, xe1, F.to(f64).reshape(b * h, 3, 3), squared=True)
-    thr2 = float(threshold_px) ** 2
-    s = 1.0 - d2.clamp_max(thr2).reshape(b, h, n) / thr2
-    s = torch.where(m[:, None], s, torch.zeros_like(s))
-    return s.sum(-1) / m.sum(-1, keepdim=True).clamp_min(1).to(f64)
+    cost = msac_cost(F, x0, x1, m, threshold_px)
+    count = m.sum(-1, keepdim=True).clamp_min(1).to(torch.float64)
+    return 1.0 - cost / (float(threshold_px) ** 2 * count)
 
 
 def gumbel_topk_khot(log_p: Tensor, mask: Tensor, k: int, tau: float, num: int) -> Tensor:
