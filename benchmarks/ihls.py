@@ -285,62 +285,56 @@ def main() -> None:
     print_table(f"Throughput: {args.pairs} pairs of {args.throughput_split}, N={args.n}",
                 throughput)
     by_name = {r["method"]: r for r in throughput}
-    magsac, plain = by_name["MAGSAC++ (cv2, per pair)"], by_name["IHLS (batched, LSQ start)"]
-    accel = by_name["IHLS (batched, LSQ start, accelerate=True)"]
-    newton = by_name["IHLS (batched, LSQ start, accelerate='newton')"]
-    fast_accel = by_name["IHLS epipolar fast path (LSQ start, accelerate=True)"]
-    goals["ihls_speedup_vs_magsac"] = plain["pairs_per_s"] / magsac["pairs_per_s"]
-    goals["ihls_fast_accel_speedup_vs_magsac"] = fast_accel["pairs_per_s"] / magsac["pairs_per_s"]
-    goals["ihls_fast_accel_sampson_over_magsac"] = (fast_accel["median_inlier_sampson_px"]
-                                                    / magsac["median_inlier_sampson_px"])
-    goals["ihls_accel_speedup_vs_magsac"] = accel["pairs_per_s"] / magsac["pairs_per_s"]
-    goals["ihls_accel_sampson_over_magsac"] = (accel["median_inlier_sampson_px"]
-                                               / magsac["median_inlier_sampson_px"])
-    goals["ihls_newton_speedup_vs_magsac"] = newton["pairs_per_s"] / magsac["pairs_per_s"]
-    goals["ihls_newton_sampson_over_magsac"] = (newton["median_inlier_sampson_px"]
-                                                / magsac["median_inlier_sampson_px"])
-    goals["ihls_newton_other_minimum"] = newton["pairs_at_other_minimum"]
+    magsac = by_name["MAGSAC++ (cv2, per pair)"]
+    # goal key prefix -> throughput row compared with MAGSAC++ (speed, and accuracy where
+    # the key is in with_sampson)
+    versus_magsac = {"ihls": "IHLS (batched, LSQ start)",
+                     "ihls_accel": "IHLS (batched, LSQ start, accelerate=True)",
+                     "ihls_newton": "IHLS (batched, LSQ start, accelerate='newton')",
+                     "ihls_fast_accel": "IHLS epipolar fast path (LSQ start, accelerate=True)"}
+    with_sampson = ("ihls_accel", "ihls_newton", "ihls_fast_accel")
+    for key, method in versus_magsac.items():
+        row = by_name[method]
+        goals[f"{key}_speedup_vs_magsac"] = row["pairs_per_s"] / magsac["pairs_per_s"]
+        if key in with_sampson:
+            goals[f"{key}_sampson_over_magsac"] = (row["median_inlier_sampson_px"]
+                                                   / magsac["median_inlier_sampson_px"])
+    goals["ihls_newton_other_minimum"] = by_name[versus_magsac["ihls_newton"]][
+        "pairs_at_other_minimum"]
 
     limit = bench_machine_limit(args, device)
     print_table(f"Machine limit: B={args.batch}, N={args.n}", [limit])
     goals["per_iter_over_gram_eigh"] = limit["ratio"]
     goals["per_iter_accel_over_gram_eigh"] = limit["ratio_accel"]
+    goals["per_iter_newton_over_gram_eigh"] = limit["ratio_newton"]
+    goals["fast_per_iter_over_gram_eigh"] = limit["fast_ratio"]
 
-    print_table("Goals", [{"metric": "implicit peak K=max / K=min (goal <= 1.1)",
-                           "value": goals["implicit_memory_flat"]},
-                          {"metric": f"unrolled / implicit peak at K={mid} (goal >= 20)",
-                           "value": goals["unrolled_over_implicit_memory"]},
-                          {"metric": "IHLS (LSQ start) pairs/s / MAGSAC++ (goal >= 10)",
-                           "value": goals["ihls_speedup_vs_magsac"]},
-                          {"metric": "IHLS (LSQ start, accelerate) pairs/s / MAGSAC++ "
-                                     "(goal >= 10)",
-                           "value": goals["ihls_accel_speedup_vs_magsac"]},
-                          {"metric": "IHLS (accelerate) / MAGSAC++ median inlier Sampson "
-                                     "(goal <= 1.05)",
-                           "value": goals["ihls_accel_sampson_over_magsac"]},
-                          {"metric": "IHLS (LSQ start, newton) pairs/s / MAGSAC++ (goal >= 10)",
-                           "value": goals["ihls_newton_speedup_vs_magsac"]},
-                          {"metric": "IHLS (newton) / MAGSAC++ median inlier Sampson "
-                                     "(goal <= 1.05)",
-                           "value": goals["ihls_newton_sampson_over_magsac"]},
-                          {"metric": "IHLS (newton) pairs at another minimum than plain IHLS "
-                                     "(goal 0)",
-                           "value": goals["ihls_newton_other_minimum"]},
-                          {"metric": "IHLS epipolar fast path (accelerate) pairs/s / "
-                                     "MAGSAC++ (goal >= 10)",
-                           "value": goals["ihls_fast_accel_speedup_vs_magsac"]},
-                          {"metric": "IHLS epipolar fast path (accelerate) / MAGSAC++ median "
-                                     "inlier Sampson (goal <= 1.05)",
-                           "value": goals["ihls_fast_accel_sampson_over_magsac"]},
-                          {"metric": "IHLS per iteration / (gram + eigh) (goal <= 2)",
-                           "value": goals["per_iter_over_gram_eigh"]},
-                          {"metric": "IHLS accelerate per iteration / (gram + eigh) (goal <= 2)",
-                           "value": limit["ratio_accel"]},
-                          {"metric": "IHLS newton per iteration, tol=0 / (gram + eigh) (report)",
-                           "value": limit["ratio_newton"]},
-                          {"metric": "IHLS epipolar fast path per iteration / dense (gram + "
-                                     "eigh) (report)",
-                           "value": limit["fast_ratio"]}])
+    labels = {
+        "implicit_memory_flat": "implicit peak K=max / K=min (goal <= 1.1)",
+        "unrolled_over_implicit_memory": f"unrolled / implicit peak at K={mid} (goal >= 20)",
+        "ihls_speedup_vs_magsac": "IHLS (LSQ start) pairs/s / MAGSAC++ (goal >= 10)",
+        "ihls_accel_speedup_vs_magsac":
+            "IHLS (LSQ start, accelerate) pairs/s / MAGSAC++ (goal >= 10)",
+        "ihls_accel_sampson_over_magsac":
+            "IHLS (accelerate) / MAGSAC++ median inlier Sampson (goal <= 1.05)",
+        "ihls_newton_speedup_vs_magsac": "IHLS (LSQ start, newton) pairs/s / MAGSAC++ (goal >= 10)",
+        "ihls_newton_sampson_over_magsac":
+            "IHLS (newton) / MAGSAC++ median inlier Sampson (goal <= 1.05)",
+        "ihls_newton_other_minimum":
+            "IHLS (newton) pairs at another minimum than plain IHLS (goal 0)",
+        "ihls_fast_accel_speedup_vs_magsac":
+            "IHLS epipolar fast path (accelerate) pairs/s / MAGSAC++ (goal >= 10)",
+        "ihls_fast_accel_sampson_over_magsac":
+            "IHLS epipolar fast path (accelerate) / MAGSAC++ median inlier Sampson (goal <= 1.05)",
+        "per_iter_over_gram_eigh": "IHLS per iteration / (gram + eigh) (goal <= 2)",
+        "per_iter_accel_over_gram_eigh":
+            "IHLS accelerate per iteration / (gram + eigh) (goal <= 2)",
+        "per_iter_newton_over_gram_eigh":
+            "IHLS newton per iteration, tol=0 / (gram + eigh) (report)",
+        "fast_per_iter_over_gram_eigh":
+            "IHLS epipolar fast path per iteration / dense (gram + eigh) (report)",
+    }
+    print_table("Goals", [{"metric": label, "value": goals[key]} for key, label in labels.items()])
     report = {"device": str(device), "torch": torch.__version__, "cv2": cv2.__version__,
               "platform": platform.platform(), "threads": torch.get_num_threads(),
               "args": {k: str(v) for k, v in vars(args).items()},

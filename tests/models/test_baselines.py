@@ -26,12 +26,7 @@ CONF = Path(__file__).resolve().parents[2] / "conf"
 KEYS = ("x0", "x1", "tau", "mask", "K0", "K1")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _batch(num: int, lo: int = 128, hi: int = 128, seed: int = 0) -> dict:

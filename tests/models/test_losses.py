@@ -13,14 +13,7 @@ from twoview.geometry import fundamental_from_essential, sampson_distance, skew
 from twoview.losses import TwoViewLoss, rotation_angle, vector_angle
 from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors on 2 shared cores: intra-op threading only adds contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _batch(num: int, **overrides) -> dict:

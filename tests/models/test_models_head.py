@@ -10,14 +10,7 @@ from twoview.geometry import design_matrix, normalize_points
 from twoview.losses import TwoViewLoss
 from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors on 2 shared cores: intra-op threading only adds contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _batch(num: int, **overrides) -> dict:

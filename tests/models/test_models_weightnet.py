@@ -10,14 +10,7 @@ from torch import nn
 
 from twoview.models import ContextNorm, MaskedBatchNorm1d, WeightNet
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors on 2 shared cores: intra-op threading only adds contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _mask(lengths: list[int], n: int) -> torch.Tensor:

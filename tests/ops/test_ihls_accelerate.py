@@ -42,13 +42,14 @@ class TestAccelerated:
             plain.iterations.double().mean())
 
     @pytest.mark.parametrize("p", [0.5, 0.7])
-    def test_objective_never_increases(self, p):
+    @pytest.mark.parametrize("method", [True, "newton"])
+    def test_objective_never_increases(self, p, method):
         """The iterate after k steps is the output with max_iters=k (the solve is
-        deterministic), so the safeguard is checked step by step."""
+        deterministic), so the safeguard is checked step by step (Anderson and Newton)."""
         A, _ = batch_problem(3, batch=6, n=300, outlier_ratio=0.4, noise=1e-3)
         eps = 1e-6
         values = torch.stack([
-            _objective(A, ihls(A, p, eps, max_iters=k, tol=0.0, accelerate=True), p, eps)
+            _objective(A, ihls(A, p, eps, max_iters=k, tol=0.0, accelerate=method), p, eps)
             for k in range(0, 80)
         ])
         increase = (values[1:] - values[:-1]) / values[:-1]

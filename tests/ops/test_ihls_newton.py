@@ -70,19 +70,8 @@ class TestNewton:
         assert float(fast.iterations.double().mean()) < 0.5 * float(
             plain.iterations.double().mean())
 
-    @pytest.mark.parametrize("p", [0.5, 0.7])
-    def test_objective_never_increases(self, p):
-        """The iterate after k steps is the output with max_iters=k (the solve is
-        deterministic), so the safeguard is checked step by step."""
-        A, _ = batch_problem(3, batch=6, n=300, outlier_ratio=0.4, noise=1e-3)
-        eps = 1e-6
-        values = torch.stack([
-            _objective(A, ihls(A, p, eps, max_iters=k, tol=0.0, accelerate="newton"), p, eps)
-            for k in range(0, 80)
-        ])
-        increase = (values[1:] - values[:-1]) / values[:-1]
-        assert float(increase.max()) <= 1e-13
-        assert bool((values[-1] < values[0]).all())
+    # the step-by-step monotone objective check is in test_ihls_accelerate.py, for both
+    # accelerations
 
     def test_newton_steps_are_taken(self):
         """The tail must change the iterates and converge much faster than MM does."""
