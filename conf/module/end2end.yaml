@@ -13,6 +13,9 @@ weight_decay: 0.0
 warmup_steps: 0
 max_matches: 2048
 inlier_threshold: 0.5
+# eval-time pose polish: weighted, Cauchy-robust LM on the pixel Sampson error (0 = off)
+polish_iterations: 10
+polish_kernel_px: 1.0
 epipolar_threshold: 5.0e-4
 # a LoFTR checkpoint (official, kornia or a MatcherModule/EndToEndModule .ckpt) to start from
 matcher_weights: null

@@ -6,3 +6,6 @@ lr: 1.0e-4
 weight_decay: 0.0
 warmup_steps: 0
 inlier_threshold: 0.5
+# eval-time pose polish: weighted, Cauchy-robust LM on the pixel Sampson error (0 = off)
+polish_iterations: 10
+polish_kernel_px: 1.0

@@ -300,3 +300,21 @@ def test_learned_batched_and_per_pair():
         np.testing.assert_allclose(single.inliers, res.inliers, atol=1e-6)
     with pytest.raises(ValueError, match="tau"):
         est(batch["x0"][0], batch["x1"][0], batch["K0"][0], batch["K1"][0])
+
+
+def test_learned_pose_polish_option():
+    """polish_iterations=0 gives the head's unpolished pose; the default polishes it."""
+    head = _tiny_head()
+    ds = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=2, num_matches=(64, 128))
+    batch = collate_pairs([ds[0], ds[1]])
+    plain = build("learned", head=head, polish_iterations=0).estimate_batch(batch)
+    polished = build("learned", head=head).estimate_batch(batch)
+    assert build("learned", head=head).polish_iterations == 10
+    for a, b in zip(plain, polished, strict=True):
+        np.testing.assert_allclose(a.F, b.F)  # the polish changes the pose, not the head's F
+        assert not np.allclose(a.R, b.R)
+        np.testing.assert_allclose(b.R @ b.R.T, np.eye(3), atol=1e-10)
+    with pytest.raises(ValueError, match="polish"):
+        build("learned", head=head, polish_iterations=-1)
+    with pytest.raises(ValueError, match="polish"):
+        build("learned", head=head, polish_kernel_px=0.0)

@@ -79,18 +79,22 @@ class _SoftmaxVoteHead(nn.Module):
 def build_dfe(
     ckpt: str | Path | None = None, head: nn.Module | None = None,
     device: str | torch.device = "cpu", inlier_threshold: float = 0.5,
+    polish_iterations: int = 0,
 ) -> LearnedEstimator:
     """Registry factory: ``build("dfe", ckpt=PATH)`` or ``build("dfe", head=module)``.
 
     ``inliers`` of the results are the final DFE weights times the number of valid matches
-    (mean 1); matches above ``inlier_threshold`` vote in the cheirality check.
+    (mean 1); matches above ``inlier_threshold`` vote in the cheirality check. DFE's own
+    pipeline has no pose polish, so it is off by default; ``polish_iterations=10`` gives
+    the learned estimator's final stage for a like-for-like comparison.
 
     Raises:
         ValueError: if neither or both of ``ckpt`` and ``head`` are given.
         FileNotFoundError: if ``ckpt`` does not exist.
     """
     net, _ = load_head("dfe", ckpt, head, device)
-    est = LearnedEstimator(_SoftmaxVoteHead(net), device=device, inlier_threshold=inlier_threshold)
+    est = LearnedEstimator(_SoftmaxVoteHead(net), device=device, inlier_threshold=inlier_threshold,
+                           polish_iterations=polish_iterations)
     est.name = "dfe"
     if ckpt is not None:
         est.checkpoint = str(ckpt)

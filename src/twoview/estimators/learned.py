@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
-from twoview.geometry import essential_from_fundamental, normalize_keypoints, pose_from_essential
+from twoview.geometry import essential_from_fundamental, weighted_pose_from_essential
 
 __all__ = ["LearnedEstimator"]
 
@@ -26,10 +26,15 @@ class LearnedEstimator(Estimator):
     """Runs a GeometryHead (batched or per pair) and turns its final F_M into a pose.
 
     E = K1^T F_M K0 (``mode="fundamental"``) or the head's own final E (``mode="essential"``,
-    which needs a head built with ``mode="essential"``), then ``pose_from_essential`` with
-    the valid matches whose final weight gamma exceeds ``inlier_threshold`` voting (all
-    valid matches when fewer than 5 do), as in ``GeometryHeadModule.pose_errors``. The
-    head runs in eval mode under ``torch.no_grad`` (its train/eval flag is restored).
+    which needs a head built with ``mode="essential"``), then
+    :func:`twoview.geometry.weighted_pose_from_essential`, as in
+    ``GeometryHeadModule.pose_errors``: the valid matches whose final weight gamma exceeds
+    ``inlier_threshold`` vote in the cheirality check (all valid matches when fewer than 5
+    do), then ``polish_iterations`` Levenberg-Marquardt steps refine (R, t) on the
+    gamma-weighted, Cauchy-robust pixel Sampson error (the 8-point-type fit of the head
+    minimises an algebraic error over the 8 degrees of freedom of F; the polish fits the 5
+    of the pose). The head runs in eval mode under ``torch.no_grad`` (its train/eval flag is
+    restored).
 
     ``inliers`` are the final weights gamma_M of the valid matches (N,) float. ``time_s`` of
     a batched call is the batch time divided by the batch size. ``info`` holds
@@ -43,6 +48,8 @@ class LearnedEstimator(Estimator):
         eval_iterations: if given, the number of refinement steps the head runs here (sets
             ``head.eval_iterations``; its g_ref is shared across steps, so any M >= 0 is the
             same model); None keeps the head's own setting.
+        polish_iterations: pose-polish steps (0: the unpolished pose of the head's F_M).
+        polish_kernel_px: Cauchy scale of the polish in pixels, > 0.
     """
 
     name = "learned"
@@ -51,6 +58,7 @@ class LearnedEstimator(Estimator):
     def __init__(
         self, head: nn.Module, device: str | torch.device = "cpu", mode: str = "fundamental",
         inlier_threshold: float = 0.5, eval_iterations: int | None = None,
+        polish_iterations: int = 10, polish_kernel_px: float = 1.0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
@@ -60,6 +68,11 @@ class LearnedEstimator(Estimator):
             if not hasattr(head, "eval_iterations"):
                 raise ValueError("eval_iterations: the head has no eval_iterations setting")
             head.eval_iterations = int(eval_iterations)
+        if int(polish_iterations) < 0 or not float(polish_kernel_px) > 0:
+            raise ValueError("learned: polish_iterations must be >= 0 and polish_kernel_px > 0; "
+                             f"got {polish_iterations} and {polish_kernel_px}")
+        self.polish_iterations = int(polish_iterations)
+        self.polish_kernel_px = float(polish_kernel_px)
         self.device = torch.device(device)
         self.head = head.to(self.device)
         self.mode = mode
@@ -69,6 +82,7 @@ class LearnedEstimator(Estimator):
     def from_checkpoint(
         cls, path: str | Path, device: str | torch.device = "cpu", mode: str = "fundamental",
         inlier_threshold: float | None = None, eval_iterations: int | None = None,
+        polish_iterations: int | None = None, polish_kernel_px: float | None = None,
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
@@ -79,6 +93,8 @@ class LearnedEstimator(Estimator):
             inlier_threshold: None uses the module's ``inlier_threshold`` hyperparameter
                 (0.5 when absent).
             eval_iterations: see the class docstring.
+            polish_iterations, polish_kernel_px: None uses the module's hyperparameters
+                (10 and 1.0 when absent, or when the module's kernel is None).
 
         Raises:
             FileNotFoundError: if ``path`` does not exist (the message names it).
@@ -89,17 +105,24 @@ class LearnedEstimator(Estimator):
         from twoview.lit.loading import load_head_module
 
         module = load_head_module(path, map_location=device)
+        hparams = getattr(module, "hparams", {})
         if inlier_threshold is None:
-            inlier_threshold = float(getattr(module, "hparams", {}).get("inlier_threshold", 0.5))
+            inlier_threshold = float(hparams.get("inlier_threshold", 0.5))
+        if polish_iterations is None:
+            polish_iterations = int(hparams.get("polish_iterations", 10))
+        if polish_kernel_px is None:
+            polish_kernel_px = float(hparams.get("polish_kernel_px") or 1.0)
         est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold,
-                  eval_iterations=eval_iterations)
+                  eval_iterations=eval_iterations, polish_iterations=polish_iterations,
+                  polish_kernel_px=polish_kernel_px)
         est.checkpoint = str(path)
         return est
 
     def __repr__(self) -> str:
         ckpt = getattr(self, "checkpoint", None)
         return (f"LearnedEstimator(head={type(self.head).__name__}, device={str(self.device)!r}, "
-                f"mode={self.mode!r}, inlier_threshold={self.inlier_threshold}, ckpt={ckpt!r})")
+                f"mode={self.mode!r}, inlier_threshold={self.inlier_threshold}, "
+                f"polish_iterations={self.polish_iterations}, ckpt={ckpt!r})")
 
     # ------------------------------------------------------------------ running
     def _run(
@@ -127,10 +150,11 @@ class LearnedEstimator(Estimator):
             E = essential_from_fundamental(F, K0, K1)
         finite = torch.isfinite(F).flatten(1).all(1) & torch.isfinite(E).flatten(1).all(1)
         E = torch.where(finite[:, None, None], E, torch.eye(3, dtype=f64, device=dev))
+        R, t = weighted_pose_from_essential(
+            E, x0, x1, K0, K1, w, mask, vote_threshold=self.inlier_threshold,
+            polish_iterations=self.polish_iterations, polish_kernel_px=self.polish_kernel_px)
         vote = mask & (w > self.inlier_threshold)
         vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
-        k0, k1 = normalize_keypoints(x0, K0), normalize_keypoints(x1, K1)
-        R, t = pose_from_essential(E, k0, k1, vote)
         converged = out.get("converged")
         results = []
         for i in range(x0.shape[0]):
@@ -199,6 +223,7 @@ def build_learned(
     ckpt: str | Path | None = None, head: nn.Module | None = None,
     device: str | torch.device = "cpu", mode: str = "fundamental",
     inlier_threshold: float | None = None, eval_iterations: int | None = None,
+    polish_iterations: int | None = None, polish_kernel_px: float | None = None,
 ) -> LearnedEstimator:
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
@@ -211,7 +236,11 @@ def build_learned(
     if ckpt is not None:
         return LearnedEstimator.from_checkpoint(ckpt, device=device, mode=mode,
                                                 inlier_threshold=inlier_threshold,
-                                                eval_iterations=eval_iterations)
+                                                eval_iterations=eval_iterations,
+                                                polish_iterations=polish_iterations,
+                                                polish_kernel_px=polish_kernel_px)
     thr = 0.5 if inlier_threshold is None else inlier_threshold
-    return LearnedEstimator(head, device=device, mode=mode, inlier_threshold=thr,
-                            eval_iterations=eval_iterations)
+    return LearnedEstimator(
+        head, device=device, mode=mode, inlier_threshold=thr, eval_iterations=eval_iterations,
+        polish_iterations=10 if polish_iterations is None else polish_iterations,
+        polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px)

@@ -20,6 +20,7 @@ from twoview.geometry.pose import (
     pose_from_fundamental,
     relative_pose_error,
 )
+from twoview.geometry.refine import refine_pose, weighted_pose_from_essential
 from twoview.geometry.warp import warp_with_depth
 
 __all__ = [
@@ -31,10 +32,12 @@ __all__ = [
     "pose_from_essential",
     "pose_from_fundamental",
     "project_rank2",
+    "refine_pose",
     "relative_pose_error",
     "sampson_distance",
     "skew",
     "symmetric_epipolar_distance",
     "warp_with_depth",
+    "weighted_pose_from_essential",
     "weighted_eight_point",
 ]

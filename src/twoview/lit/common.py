@@ -13,11 +13,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from twoview.data import collate_pairs
 from twoview.geometry import (
+    essential_from_fundamental,
     normalize_keypoints,
-    pose_from_fundamental,
     relative_pose_error,
     skew,
     symmetric_epipolar_distance,
+    weighted_pose_from_essential,
 )
 
 OPTIMIZERS = ("adam", "adamw")
@@ -50,13 +51,14 @@ def optimizer_with_warmup(
 @torch.no_grad()
 def final_pose_errors(
     out: dict[str, Any], matches: dict[str, Any], batch: dict[str, Any], inlier_threshold: float,
-    min_matches: int = 0,
+    min_matches: int = 0, polish_iterations: int = 0, polish_kernel_px: float | None = 1.0,
 ) -> tuple[Tensor, Tensor]:
     """(err_R, err_t) in degrees of a head's final estimate F_M, each (B,); inf on failure.
 
-    Valid matches whose final weight exceeds ``inlier_threshold`` vote in the cheirality
-    check (all valid matches when fewer than 5 do). A non-finite F, or fewer than
-    ``min_matches`` valid matches, is a failure.
+    The pose is :func:`twoview.geometry.weighted_pose_from_essential` of E = K1^T F_M K0 with
+    the final weights (the learned estimator's final stage): valid matches whose weight
+    exceeds ``inlier_threshold`` vote in the cheirality check, then the optional Sampson
+    polish. A non-finite F, or fewer than ``min_matches`` valid matches, is a failure.
 
     Args:
         out: the head's output (``F`` and ``weights`` lists).
@@ -64,15 +66,20 @@ def final_pose_errors(
         batch: ``K0``, ``K1`` (B, 3, 3) and ``T_0to1`` (B, 4, 4).
         inlier_threshold: weight threshold of the vote.
         min_matches: fewer valid matches than this count as a failure.
+        polish_iterations, polish_kernel_px: the pose polish (0 iterations: none).
     """
-    F, mask = out["F"][-1], matches["mask"]
-    vote = mask & (out["weights"][-1] > inlier_threshold)
-    vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
-    R, t = pose_from_fundamental(F, batch["K0"], batch["K1"], matches["x0"], matches["x1"],
-                                 vote)
+    f64 = torch.float64
+    F, mask = out["F"][-1].detach().to(f64), matches["mask"]
+    finite = torch.isfinite(F).flatten(1).all(-1)
+    F = torch.where(finite[:, None, None], F, torch.eye(3, dtype=f64, device=F.device))
+    K0, K1 = batch["K0"].to(f64), batch["K1"].to(f64)
+    R, t = weighted_pose_from_essential(
+        essential_from_fundamental(F, K0, K1), matches["x0"], matches["x1"], K0, K1,
+        out["weights"][-1].detach(), mask, vote_threshold=inlier_threshold,
+        polish_iterations=polish_iterations, polish_kernel_px=polish_kernel_px)
     T = batch["T_0to1"].double()
-    err_R, err_t = relative_pose_error(R.double(), t.double(), T[:, :3, :3], T[:, :3, 3])
-    bad = ~torch.isfinite(F).flatten(1).all(-1) | (mask.sum(-1) < min_matches)
+    err_R, err_t = relative_pose_error(R, t, T[:, :3, :3], T[:, :3, 3])
+    bad = ~finite | (mask.sum(-1) < min_matches)
     inf = torch.full_like(err_R, float("inf"))
     return torch.where(bad, inf, err_R), torch.where(bad, inf, err_t)
 

@@ -104,6 +104,10 @@ class EndToEndModule(PoseAUCLogging):
         warmup_steps: linear warm-up length in optimizer steps.
         max_matches: cap on the matches per pair fed to the head.
         inlier_threshold: final weights above this vote in the cheirality check at eval.
+        polish_iterations: Levenberg-Marquardt steps of the pose polish at eval (weighted,
+            Cauchy-robust pixel Sampson error on the 5-DoF pose, weights = final gamma;
+            :func:`twoview.geometry.refine_pose`); 0 reports the unpolished pose.
+        polish_kernel_px: Cauchy scale of that polish in pixels (None: plain least squares).
         epipolar_threshold: match-precision threshold (see MatcherModule).
         matcher_weights: optional checkpoint loaded into the matcher at construction (an
             official LoFTR checkpoint or a MatcherModule checkpoint).
@@ -129,6 +133,8 @@ class EndToEndModule(PoseAUCLogging):
         matcher_weights: str | None = None,
         head_weights: str | None = None,
         depth_tol: float = 0.2,
+        polish_iterations: int = 10,
+        polish_kernel_px: float | None = 1.0,
     ) -> None:
         super().__init__()
         self.save_hyperparameters({
@@ -138,7 +144,8 @@ class EndToEndModule(PoseAUCLogging):
             "warmup_steps": warmup_steps, "max_matches": max_matches,
             "inlier_threshold": inlier_threshold, "epipolar_threshold": epipolar_threshold,
             "matcher_weights": matcher_weights, "head_weights": head_weights,
-            "depth_tol": depth_tol,
+            "depth_tol": depth_tol, "polish_iterations": polish_iterations,
+            "polish_kernel_px": polish_kernel_px,
         })
         self.matcher = instantiate(self.hparams.matcher)
         if matcher_weights:
@@ -219,8 +226,10 @@ class EndToEndModule(PoseAUCLogging):
     def pose_errors(self, batch: dict[str, Any], matches: dict[str, Tensor],
                     out: dict[str, Any]) -> tuple[Tensor, Tensor]:
         """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
-        return final_pose_errors(out, matches, batch, self.hparams.inlier_threshold,
-                                 MIN_MATCHES)
+        hp = self.hparams
+        return final_pose_errors(out, matches, batch, hp.inlier_threshold, MIN_MATCHES,
+                                 polish_iterations=hp.polish_iterations,
+                                 polish_kernel_px=hp.polish_kernel_px)
 
     def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
         size = batch["image0"].shape[0]

@@ -28,6 +28,10 @@ class GeometryHeadModule(PoseAUCLogging):
         weight_decay: Adam weight decay.
         warmup_steps: linear learning-rate warm-up length in optimizer steps (0 = off).
         inlier_threshold: final weights above this vote in the cheirality check at eval.
+        polish_iterations: Levenberg-Marquardt steps of the pose polish at eval (weighted,
+            Cauchy-robust pixel Sampson error on the 5-DoF pose, weights = final gamma;
+            :func:`twoview.geometry.refine_pose`); 0 reports the unpolished pose.
+        polish_kernel_px: Cauchy scale of that polish in pixels (None: plain least squares).
     """
 
     def __init__(
@@ -38,12 +42,15 @@ class GeometryHeadModule(PoseAUCLogging):
         weight_decay: float = 0.0,
         warmup_steps: int = 0,
         inlier_threshold: float = 0.5,
+        polish_iterations: int = 10,
+        polish_kernel_px: float | None = 1.0,
     ) -> None:
         super().__init__()
         self.save_hyperparameters({
             "model": plain(model), "loss": plain(loss), "lr": lr,
             "weight_decay": weight_decay, "warmup_steps": warmup_steps,
-            "inlier_threshold": inlier_threshold,
+            "inlier_threshold": inlier_threshold, "polish_iterations": polish_iterations,
+            "polish_kernel_px": polish_kernel_px,
         })
         self.head = instantiate(self.hparams.model)
         self.loss = instantiate(self.hparams.loss)
@@ -71,7 +78,10 @@ class GeometryHeadModule(PoseAUCLogging):
 
     def pose_errors(self, batch: dict[str, Any], out: dict[str, Any]) -> tuple[Tensor, Tensor]:
         """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
-        return final_pose_errors(out, batch, batch, self.hparams.inlier_threshold)
+        hp = self.hparams
+        return final_pose_errors(out, batch, batch, hp.inlier_threshold,
+                                 polish_iterations=hp.polish_iterations,
+                                 polish_kernel_px=hp.polish_kernel_px)
 
     def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
         _, out = self._shared_step(batch, stage)
