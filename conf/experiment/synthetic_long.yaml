@@ -6,6 +6,8 @@
 # training and 8 at evaluation (model.eval_iterations; g_ref is shared across steps, so this
 # is the same model unrolled further), a stronger auxiliary inlier BCE (lambda_cls 3, not in
 # the paper) and a 50-step lr warm-up. Checkpoints are selected on val/auc@5 as usual.
+# F_0 comes from the same gamma_0-guided start as in the default job (model.init=null: the
+# paper's weighted 8-point).
 defaults:
   - override /trainer: cpu
   - override /data: synthetic
@@ -23,3 +25,12 @@ solver:
 model:
   iterations: 3
   eval_iterations: 8
+  init:
+    _target_: twoview.models.GuidedHypothesisInit
+    num_hypotheses: 128
+    eval_num_hypotheses: 4096
+    threshold_px: 3.0
+    score_points: 512
+    refine_steps: 5
+    guidance: 3.0
+    weighted_score: false
