@@ -64,3 +64,10 @@ def test_validation_and_estimator_report_the_same_pose(tmp_path: Path, batch: di
                                      T[i : i + 1, :3, :3], T[i : i + 1, :3, 3])
         np.testing.assert_allclose([float(eR), float(et)], [float(err_R[i]), float(err_t[i])],
                                    atol=1e-6)
+
+
+def test_a_least_squares_polish_checkpoint_stays_least_squares(tmp_path: Path) -> None:
+    path = _save(_module(polish_kernel_px=None), tmp_path / "ls.ckpt")
+    est = build("learned", ckpt=str(path))
+    assert est.polish_kernel_px is None and est.polish_iterations == 10
+    assert build("learned", ckpt=str(path), polish_kernel_px=2.0).polish_kernel_px == 2.0

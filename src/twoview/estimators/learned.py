@@ -49,7 +49,8 @@ class LearnedEstimator(Estimator):
             ``head.eval_iterations``; its g_ref is shared across steps, so any M >= 0 is the
             same model); None keeps the head's own setting.
         polish_iterations: pose-polish steps (0: the unpolished pose of the head's F_M).
-        polish_kernel_px: Cauchy scale of the polish in pixels, > 0.
+        polish_kernel_px: Cauchy scale of the polish in pixels, > 0 (None: plain least
+            squares).
     """
 
     name = "learned"
@@ -58,7 +59,7 @@ class LearnedEstimator(Estimator):
     def __init__(
         self, head: nn.Module, device: str | torch.device = "cpu", mode: str = "fundamental",
         inlier_threshold: float = 0.5, eval_iterations: int | None = None,
-        polish_iterations: int = 10, polish_kernel_px: float = 1.0,
+        polish_iterations: int = 10, polish_kernel_px: float | None = 1.0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
@@ -68,11 +69,11 @@ class LearnedEstimator(Estimator):
             if not hasattr(head, "eval_iterations"):
                 raise ValueError("eval_iterations: the head has no eval_iterations setting")
             head.eval_iterations = int(eval_iterations)
-        if int(polish_iterations) < 0 or not float(polish_kernel_px) > 0:
-            raise ValueError("learned: polish_iterations must be >= 0 and polish_kernel_px > 0; "
-                             f"got {polish_iterations} and {polish_kernel_px}")
+        if int(polish_iterations) < 0 or not (polish_kernel_px is None or polish_kernel_px > 0):
+            raise ValueError("learned: polish_iterations must be >= 0 and polish_kernel_px > 0 "
+                             f"or None; got {polish_iterations} and {polish_kernel_px}")
         self.polish_iterations = int(polish_iterations)
-        self.polish_kernel_px = float(polish_kernel_px)
+        self.polish_kernel_px = None if polish_kernel_px is None else float(polish_kernel_px)
         self.device = torch.device(device)
         self.head = head.to(self.device)
         self.mode = mode
@@ -94,7 +95,7 @@ class LearnedEstimator(Estimator):
                 (0.5 when absent).
             eval_iterations: see the class docstring.
             polish_iterations, polish_kernel_px: None uses the module's hyperparameters
-                (10 and 1.0 when absent, or when the module's kernel is None).
+                (10 and 1.0 when absent), so eval polishes as validation did.
 
         Raises:
             FileNotFoundError: if ``path`` does not exist (the message names it).
@@ -111,7 +112,7 @@ class LearnedEstimator(Estimator):
         if polish_iterations is None:
             polish_iterations = int(hparams.get("polish_iterations", 10))
         if polish_kernel_px is None:
-            polish_kernel_px = float(hparams.get("polish_kernel_px") or 1.0)
+            polish_kernel_px = hparams.get("polish_kernel_px", 1.0)
         est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold,
                   eval_iterations=eval_iterations, polish_iterations=polish_iterations,
                   polish_kernel_px=polish_kernel_px)
