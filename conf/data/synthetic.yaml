@@ -12,4 +12,6 @@ val:
 test: null
 batch_size: 16
 num_workers: 0
+# keep the generated pairs in memory across epochs (identical data, no regeneration)
+cache: true
 seed: ${seed}

@@ -5,9 +5,36 @@ from __future__ import annotations
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+from torch.utils.data import Dataset
 
 from twoview.data import SyntheticTwoView
 from twoview.lit.common import SplitLoaders
+
+
+class CachedPairs(Dataset):
+    """Keeps every item of a deterministic dataset after its first access.
+
+    Synthetic pairs are pure functions of (seed, index), so caching changes nothing but the
+    time: from the second epoch on no pair is generated again (about 1.5 ms per pair, a
+    few per cent of a CPU training step). The cache lives in each DataLoader process;
+    items are shared, so the collate function must copy (``collate_pairs`` stacks).
+
+    Args:
+        dataset: any map-style dataset with deterministic items.
+    """
+
+    def __init__(self, dataset: Dataset) -> None:
+        self.dataset = dataset
+        self._items: dict[int, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int) -> Any:
+        index = int(index)
+        if index not in self._items:
+            self._items[index] = self.dataset[index]
+        return self._items[index]
 
 
 def _kwargs(cfg: dict | DictConfig | None) -> dict[str, Any]:
@@ -30,6 +57,8 @@ class SyntheticDataModule(SplitLoaders):
         batch_size: pairs per device and step.
         num_workers: DataLoader workers.
         seed: dataset seed shared by all splits.
+        cache: keep the generated pairs in memory across epochs (:class:`CachedPairs`;
+            about 20 kB per pair of 512 matches).
     """
 
     def __init__(
@@ -40,16 +69,19 @@ class SyntheticDataModule(SplitLoaders):
         batch_size: int = 16,
         num_workers: int = 0,
         seed: int = 0,
+        cache: bool = False,
     ) -> None:
         super().__init__()
         self.split_kwargs = {"train": _kwargs(train), "val": _kwargs(val),
                              "test": _kwargs(test) if test is not None else None}
         # plain containers only, so checkpoints load with torch.load(weights_only=True)
         self.save_hyperparameters({**self.split_kwargs, "batch_size": batch_size,
-                                   "num_workers": num_workers, "seed": seed}, logger=False)
-        self.datasets: dict[str, SyntheticTwoView] = {}
+                                   "num_workers": num_workers, "seed": seed, "cache": cache},
+                                  logger=False)
+        self.datasets: dict[str, Dataset] = {}
 
     def setup(self, stage: str | None = None) -> None:
         for name, kwargs in self.split_kwargs.items():
             if kwargs is not None and name not in self.datasets:
-                self.datasets[name] = SyntheticTwoView(seed=self.hparams.seed, **kwargs)
+                dataset = SyntheticTwoView(seed=self.hparams.seed, **kwargs)
+                self.datasets[name] = CachedPairs(dataset) if self.hparams.cache else dataset
