@@ -35,7 +35,6 @@ from twoview.ops._ihls_forward import (
     _TINY,
     FinishedPairs,
     _anderson,
-    finishing,
 )
 from twoview.ops.ihls import (
     _DEGENERATE_RTOL,
@@ -197,22 +196,15 @@ def _iterate(
     for step in range(max_iters + 1):
         gram = tab.gram(weights)
         kkt_w, lam, trace = _kkt(gram, f_w)
-        newly_done = finishing(step, max_iters, kkt_w, tol, running, all_running)
-        if bool(newly_done.any()):
-            outputs.retire(newly_done, idx, f_w, gram, kkt_w, it_w, tol)
-            running = running & ~newly_done
-            n_running = int(running.sum())
-            if n_running == 0:
-                break
-            all_running = False
-            if n_running <= 0.75 * running.numel():
-                keep = running
-                f_w, gram, idx, it_w = f_w[keep], gram[keep], idx[keep], it_w[keep]
-                kkt_w, lam, trace, obj = kkt_w[keep], lam[keep], trace[keep], obj[keep]
-                tab, robust = tab.subset(keep), robust.subset(keep)
-                xs, gs = [x[keep] for x in xs], [g[keep] for g in gs]
-                running = torch.ones(n_running, dtype=torch.bool, device=device)
-                all_running = True
+        running, all_running, keep, finished = outputs.advance(
+            step, max_iters, tol, running, all_running, idx, f_w, gram, kkt_w, it_w)
+        if finished:
+            break
+        if keep is not None:
+            f_w, gram, idx, it_w = f_w[keep], gram[keep], idx[keep], it_w[keep]
+            kkt_w, lam, trace, obj = kkt_w[keep], lam[keep], trace[keep], obj[keep]
+            tab, robust = tab.subset(keep), robust.subset(keep)
+            xs, gs = [x[keep] for x in xs], [g[keep] for g in gs]
         if eigh_only:
             f_mm = _eigh_step(gram, f_w)
         else:

@@ -163,13 +163,35 @@ class FinishedPairs:
         """f (B, d), Gamma(f) (B, d, d), iterations (B,), active (B,), kkt (B,)."""
         return self.f, self.gram, self.iterations, self.active, self.kkt
 
+    def advance(
+        self, step: int, max_iters: int, tol: float, running: Tensor, all_running: bool,
+        idx: Tensor, f: Tensor, gram: Tensor, kkt: Tensor, iterations: Tensor,
+    ) -> tuple[Tensor, bool, Tensor | None, bool]:
+        """Retire the working-set pairs that finish at this step (converged, or out of steps).
 
-def finishing(step: int, max_iters: int, kkt: Tensor, tol: float, running: Tensor,
-              all_running: bool) -> Tensor:
-    """(W,) bool: working-set pairs that finish at this step (converged, or out of steps)."""
-    if step == max_iters:
-        return running
-    return kkt <= tol if all_running else running & (kkt <= tol)
+        The bookkeeping shared by the compacting loops. ``running`` (W,) marks the pairs of
+        the working set still iterating (all of them when ``all_running``).
+
+        Returns:
+            running, all_running: the updated flags.
+            keep: None, or the (W,) bool mask the caller compacts its working state to, once
+                finished pairs make up a quarter of the set (``running`` is then all True).
+            finished: every pair is done; the loop stops.
+        """
+        if step == max_iters:
+            done = running
+        else:
+            done = kkt <= tol if all_running else running & (kkt <= tol)
+        if not bool(done.any()):
+            return running, all_running, None, False
+        self.retire(done, idx, f, gram, kkt, iterations, tol)
+        running = running & ~done
+        n_running = int(running.sum())
+        if n_running == 0:
+            return running, False, None, True
+        if n_running > 0.75 * running.numel():
+            return running, False, None, False
+        return torch.ones(n_running, dtype=torch.bool, device=running.device), True, running, False
 
 
 def iterate_compact(
@@ -211,24 +233,17 @@ def iterate_compact(
     for step in range(max_iters + 1):
         gram = torch.bmm(At_w * weights, A_w)
         kkt_w = relative_kkt(gram, f_w)
-        newly_done = finishing(step, max_iters, kkt_w, tol, running, all_running)
-        if bool(newly_done.any()):
-            outputs.retire(newly_done, idx, f_w, gram, kkt_w, it_w, tol)
-            running = running & ~newly_done
-            n_running = int(running.sum())
-            if n_running == 0:
-                break
-            all_running = False
-            if n_running <= 0.75 * running.numel():
-                keep = running
-                A_w, At_w, f_w = A_w[keep], At_w[keep], f_w[keep]
-                gram, idx, it_w, kkt_w = gram[keep], idx[keep], it_w[keep], kkt_w[keep]
-                weigh.compact(keep)
-                xs, gs = [x[keep] for x in xs], [g[keep] for g in gs]
-                if newton is not None:
-                    newton.compact(keep)
-                running = torch.ones(n_running, dtype=torch.bool, device=A.device)
-                all_running = True
+        running, all_running, keep, finished = outputs.advance(
+            step, max_iters, tol, running, all_running, idx, f_w, gram, kkt_w, it_w)
+        if finished:
+            break
+        if keep is not None:
+            A_w, At_w, f_w = A_w[keep], At_w[keep], f_w[keep]
+            gram, idx, it_w, kkt_w = gram[keep], idx[keep], it_w[keep], kkt_w[keep]
+            weigh.compact(keep)
+            xs, gs = [x[keep] for x in xs], [g[keep] for g in gs]
+            if newton is not None:
+                newton.compact(keep)
         f_mm = u_min(gram)[0]
         f_mm = torch.where((f_mm * f_w).sum(-1, keepdim=True) < 0, -f_mm, f_mm)
         if anderson:
