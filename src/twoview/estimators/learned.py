@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
 from twoview.geometry import essential_from_fundamental, weighted_pose_from_essential
+from twoview.geometry.refine import cheirality_voters
 
 __all__ = ["LearnedEstimator"]
 
@@ -154,8 +155,7 @@ class LearnedEstimator(Estimator):
         R, t = weighted_pose_from_essential(
             E, x0, x1, K0, K1, w, mask, vote_threshold=self.inlier_threshold,
             polish_iterations=self.polish_iterations, polish_kernel_px=self.polish_kernel_px)
-        vote = mask & (w > self.inlier_threshold)
-        vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
+        vote = cheirality_voters(w, mask, self.inlier_threshold)
         converged = out.get("converged")
         results = []
         for i in range(x0.shape[0]):

@@ -15,14 +15,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from twoview.geometry.epipolar import _homogeneous
 from twoview.geometry.linalg import _check_float, _check_shapes, _skew
 from twoview.geometry.pose import normalize_keypoints, pose_from_essential
 
-__all__ = ["refine_pose", "weighted_pose_from_essential"]
-
-
-def _homogeneous(x: Tensor) -> Tensor:
-    return torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
+__all__ = ["cheirality_voters", "refine_pose", "weighted_pose_from_essential"]
 
 
 def _tangent_basis(t: Tensor) -> Tensor:
@@ -169,6 +166,13 @@ def refine_pose(
     return R.to(dtype), t.to(dtype), cost.to(dtype)
 
 
+def cheirality_voters(weights: Tensor, mask: Tensor, threshold: float) -> Tensor:
+    """(B, N) bool: the valid matches whose weight exceeds ``threshold``, or all valid
+    matches of a pair where fewer than 5 do. ``weights`` (B, N), ``mask`` (B, N) bool."""
+    vote = mask & (weights > threshold)
+    return torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
+
+
 def weighted_pose_from_essential(
     E: Tensor, x0: Tensor, x1: Tensor, K0: Tensor, K1: Tensor, weights: Tensor, mask: Tensor,
     *, vote_threshold: float = 0.5, polish_iterations: int = 10,
@@ -200,10 +204,9 @@ def weighted_pose_from_essential(
     f64 = torch.float64
     mask = mask.bool()
     weights = torch.where(mask, weights.to(f64).nan_to_num(0.0).clamp_min(0.0), 0.0)
-    vote = mask & (weights > vote_threshold)
-    vote = torch.where(vote.sum(-1, keepdim=True) >= 5, vote, mask)
     R, t = pose_from_essential(E.to(f64), normalize_keypoints(x0.to(f64), K0.to(f64)),
-                               normalize_keypoints(x1.to(f64), K1.to(f64)), vote)
+                               normalize_keypoints(x1.to(f64), K1.to(f64)),
+                               cheirality_voters(weights, mask, vote_threshold))
     if polish_iterations > 0:
         R, t, _ = refine_pose(R, t, x0.to(f64), x1.to(f64), K0.to(f64), K1.to(f64), weights,
                               iterations=polish_iterations, kernel_px=polish_kernel_px)
