@@ -91,3 +91,14 @@ def inlier_sampson(problem: dict[str, np.ndarray], f_normalised: np.ndarray) -> 
     F = problem["T1"].T @ f_normalised.reshape(3, 3) @ problem["T0"]
     inl = problem["inlier"]
     return float(np.median(sampson(problem["x0"][inl], problem["x1"][inl], F)))
+
+
+# stopping rule of the "run to convergence" comparisons of the accelerated solves
+TIGHT = {"max_iters": 20000, "tol": 1e-13}
+# problems of the accelerated-solve tests
+CASES = [  # seed, batch, n, outlier ratio, noise, p, eps
+    (0, 8, 200, 0.2, 1e-3, 0.5, 1e-6),
+    (1, 6, 300, 0.3, 1e-2, 0.5, 1e-4),
+    (2, 8, 200, 0.2, 1e-3, 1.0, 1e-6),
+    (4, 8, 100, 0.1, 1e-2, 0.25, 1e-4),
+]

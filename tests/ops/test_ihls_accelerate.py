@@ -4,25 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
-from ihls_problems import batch_problem
+from ihls_problems import CASES, TIGHT, batch_problem
 
 from twoview.ops import ihls, ihls_solve, robust_weights
 from twoview.ops._ihls_forward import _Weights
-
-TIGHT = {"max_iters": 20000, "tol": 1e-13}
 
 
 def _objective(A: torch.Tensor, f: torch.Tensor, p: float, eps: float) -> torch.Tensor:
     r = (A @ f.double()[..., None])[..., 0]
     return ((r.square() + eps) ** (p / 2)).sum(-1)
-
-
-CASES = [  # seed, batch, n, outlier ratio, noise, p, eps
-    (0, 8, 200, 0.2, 1e-3, 0.5, 1e-6),
-    (1, 6, 300, 0.3, 1e-2, 0.5, 1e-4),
-    (2, 8, 200, 0.2, 1e-3, 1.0, 1e-6),
-    (4, 8, 100, 0.1, 1e-2, 0.25, 1e-4),
-]
 
 
 class TestAccelerated:
@@ -63,7 +53,8 @@ class TestAccelerated:
         fast = ihls(A, 0.5, 1e-6, max_iters=60, tol=0.0, accelerate=True)
         assert float((plain - fast).abs().max()) > 1e-9
 
-    def test_gradients_match_plain(self):
+    @pytest.mark.parametrize(("method", "rtol"), [(True, 1e-8), ("newton", 1e-6)])
+    def test_gradients_match_plain(self, method, rtol):
         """The implicit backward only sees f*, so equal solutions give equal gradients.
 
         (A finite-difference gradcheck of the accelerated solve itself is not meaningful:
@@ -72,14 +63,14 @@ class TestAccelerated:
         A, _ = batch_problem(7, batch=2, n=14, outlier_ratio=0.2, noise=1e-2)
         weights = torch.randn(2, 9, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
         grads = []
-        for accelerate in (False, True):
+        for accelerate in (False, method):
             leaves = [A.clone().requires_grad_(True),
                       torch.tensor(0.5, dtype=torch.float64, requires_grad=True),
                       torch.tensor(1e-4, dtype=torch.float64, requires_grad=True)]
             out = ihls(*leaves, accelerate=accelerate, **TIGHT)
             grads.append(torch.autograd.grad((out * weights).sum(), leaves))
         for fast, plain in zip(grads[1], grads[0]):
-            assert float((fast - plain).norm() / plain.norm()) < 1e-8
+            assert float((fast - plain).norm() / plain.norm()) < rtol
 
     def test_unrolled_rejected(self):
         A, _ = batch_problem(0, batch=2, n=20, outlier_ratio=0.0, noise=1e-3)

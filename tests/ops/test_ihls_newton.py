@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from ihls_problems import batch_problem
+from ihls_problems import CASES, TIGHT, batch_problem
 
 from twoview.ops import ihls, ihls_solve
 from twoview.ops._ihls_newton import hessian_weights, newton_candidate
-
-TIGHT = {"max_iters": 20000, "tol": 1e-13}
 
 
 def _objective(A: torch.Tensor, f: torch.Tensor, p, eps) -> torch.Tensor:
@@ -19,12 +17,6 @@ def _objective(A: torch.Tensor, f: torch.Tensor, p, eps) -> torch.Tensor:
     return ((1.0 + r.square() / eps) ** (p / 2)).sum(-1)
 
 
-CASES = [  # seed, batch, n, outlier ratio, noise, p, eps
-    (0, 8, 200, 0.2, 1e-3, 0.5, 1e-6),
-    (1, 6, 300, 0.3, 1e-2, 0.5, 1e-4),
-    (2, 8, 200, 0.2, 1e-3, 1.0, 1e-6),
-    (4, 8, 100, 0.1, 1e-2, 0.25, 1e-4),
-]
 # problems on which accelerate=True (Anderson) ends at another minimum than plain IHLS
 # for at least one pair (measured: one pair each), i.e. flat and nonconvex ones
 HARD = [
@@ -80,21 +72,6 @@ class TestNewton:
         fast = ihls_solve(A, 0.5, 1e-6, max_iters=60, tol=0.0, accelerate="newton")
         assert float((plain.f - fast.f).abs().max()) > 1e-9
         assert float(fast.kkt_residual.max()) < 1e-3 * float(plain.kkt_residual.min())
-
-    def test_gradients_match_plain(self):
-        """The implicit backward only sees f*, so equal solutions give equal gradients."""
-        A, _ = batch_problem(7, batch=2, n=14, outlier_ratio=0.2, noise=1e-2)
-        weights = torch.randn(2, 9, dtype=torch.float64,
-                              generator=torch.Generator().manual_seed(0))
-        grads = []
-        for accelerate in (False, "newton"):
-            leaves = [A.clone().requires_grad_(True),
-                      torch.tensor(0.5, dtype=torch.float64, requires_grad=True),
-                      torch.tensor(1e-4, dtype=torch.float64, requires_grad=True)]
-            out = ihls(*leaves, accelerate=accelerate, **TIGHT)
-            grads.append(torch.autograd.grad((out * weights).sum(), leaves))
-        for fast, plain in zip(grads[1], grads[0]):
-            assert float((fast - plain).norm() / plain.norm()) < 1e-6
 
     @pytest.mark.parametrize("case", ["few_rows", "zero_weights"])
     def test_degenerate_pair_flagged_and_isolated(self, case):
