@@ -1,32 +1,15 @@
-"""Collect the results of runs and multiruns into paper-style tables and plots.
+"""Results files of runs and multiruns, read into :class:`Record` rows of the report.
 
-``python -m twoview.report <run or multirun dir> [--out DIR] [--bench FILE ...]`` finds
-every results file under the directory (eval.py's ``results.json`` and train.py's
-``final_eval/<benchmark>/<estimator>.json``, recognised by the
-:mod:`twoview.evaluation` schema), labels each one with the ablation variables of its run
-(read from ``config_resolved.yaml`` and ``.hydra/overrides.yaml``) and writes into ``--out``
-(default ``<dir>/report``):
-
-* ``results.md`` and ``results.tex``: one table per benchmark in the layout of the
-  paper's Tables I/II (category, method, AUC@5/10/20 in %, plus pairs, failures, ms/pair);
-* ``auc_curve.png``: recall vs pose-error threshold (0-30 deg), one subplot per benchmark;
-* ``ablation_p.png``, ``ablation_eps.png``, ``ablation_iters.png``: AUC vs the variable,
-  written only when the variable takes several values across runs;
-* ``implicit_vs_unrolled.png``: memory and time bars from the JSON of
-  ``benchmarks/ihls.py`` / ``benchmarks/train_step.py`` found under the dir or passed with
-  ``--bench``.
-
-Example:
-    >>> paths = write_report("multirun/train/2025-01-01_00-00-00_000000")
-    >>> print(paths["results.md"].read_text())
+A results file is eval.py's ``results.json`` or train.py's
+``final_eval/<benchmark>/<estimator>.json`` (the :mod:`twoview.evaluation` schema). Each
+record carries the ablation variables of its run, read from ``config_resolved.yaml`` and
+``.hydra/overrides.yaml``; :func:`rows_by_benchmark` de-duplicates and labels them.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,10 +19,15 @@ import numpy as np
 import yaml
 
 from twoview.evaluation import PAIR_KEYS, SCHEMA_KEYS
-from twoview.report_tables import ABLATION_VARS, format_latex, format_markdown
 
-__all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_latex",
-           "format_markdown", "load_record", "main", "rows_by_benchmark", "write_report"]
+__all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_value", "is_bench_json",
+           "load_record", "rows_by_benchmark", "run_variables"]
+
+ABLATION_VARS: dict[str, str] = {
+    "solver.p": "p", "solver.eps": "eps", "solver.max_iters": "K",
+    "model.iterations": "M", "solver.backward": "backward", "model.use_tau": "tau",
+}
+"""Config keys labelled in the tables, and their short names."""
 
 CATEGORIES: dict[str, tuple[str, ...]] = {
     "classic": ("ransac", "magsac", "magsac_px", "lsq", "ihls"),
@@ -102,7 +90,8 @@ def _is_results_candidate(path: Path, data: Any) -> bool:
     return "benchmark" in data and "estimator" in data
 
 
-def _is_bench_json(data: Any) -> bool:
+def is_bench_json(data: Any) -> bool:
+    """Whether parsed JSON is a ``benchmarks/ihls.py`` / ``train_step.py`` result."""
     if not isinstance(data, dict):
         return False
     rows = data.get("backward")
@@ -243,7 +232,7 @@ def collect(root: str | Path, *, exclude: Path | None = None
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError):
             continue
-        if _is_bench_json(data):
+        if is_bench_json(data):
             bench.append((path, data))
         elif _is_results_candidate(path, data):
             record = load_record(path, data)
@@ -308,65 +297,3 @@ def rows_by_benchmark(records: Sequence[Record]) -> dict[str, list[Record]]:
                   if r.category in CATEGORIES else len(CATEGORIES))
         out[bench] = rows
     return out
-
-
-def write_report(root: str | Path, out: str | Path | None = None,
-                 bench: Sequence[str | Path] = ()) -> dict[str, Path]:
-    """Collect the results under ``root`` and write the tables and plots.
-
-    Args:
-        root: a run or multirun directory.
-        out: output directory (default ``<root>/report``).
-        bench: extra ``benchmarks/ihls.py`` / ``train_step.py`` JSON files.
-
-    Returns:
-        ``{file name: path}`` of every file written.
-
-    Raises:
-        FileNotFoundError: when ``root`` or a ``bench`` file does not exist.
-        ValueError: when no results file is found, a results file lacks a field, or a
-            ``bench`` file is not a benchmark JSON.
-    """
-    from twoview import report_plots
-
-    root = Path(root)
-    out_dir = Path(out) if out is not None else root / "report"
-    records, bench_data = collect(root, exclude=out_dir.resolve())
-    for path in map(Path, bench):
-        data = json.loads(path.read_text())
-        if not _is_bench_json(data):
-            raise ValueError(f"{path}: not a benchmarks/ihls.py or train_step.py JSON "
-                             "(no 'backward' or 'rows' list)")
-        bench_data.append((path, data))
-    if not records:
-        raise ValueError(f"{root}: no results files (results.json or final_eval/*/*.json)")
-    rows_by = rows_by_benchmark(records)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = {"results.md": out_dir / "results.md", "results.tex": out_dir / "results.tex"}
-    written["results.md"].write_text(format_markdown(rows_by))
-    written["results.tex"].write_text(format_latex(rows_by))
-    written.update(report_plots.plot_all(rows_by, bench_data, out_dir))
-    return written
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry point; returns the exit status (errors are printed as one line)."""
-    parser = argparse.ArgumentParser(prog="python -m twoview.report",
-                                     description=__doc__.splitlines()[0])
-    parser.add_argument("dir", type=Path, help="a run or multirun directory")
-    parser.add_argument("--out", type=Path, default=None, help="default: <dir>/report")
-    parser.add_argument("--bench", type=Path, action="append", default=[],
-                        help="a benchmarks/ihls.py or train_step.py JSON (repeatable)")
-    args = parser.parse_args(argv)
-    try:
-        written = write_report(args.dir, args.out, args.bench)
-    except (ValueError, FileNotFoundError, json.JSONDecodeError, yaml.YAMLError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    for path in written.values():
-        print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,4 @@
-"""The pictures of :mod:`twoview.report` (matplotlib, Agg backend).
+"""The pictures of the report (matplotlib, Agg backend).
 
 Every plot is one PNG with one subplot per benchmark (``auc_curve.png``, ``ablation_*.png``)
 or per benchmark JSON (``implicit_vs_unrolled.png``).
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib
 
@@ -17,8 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-if TYPE_CHECKING:
-    from twoview.report import Record
+from twoview.report.records import Record  # noqa: E402
 
 __all__ = ["ABLATION_PLOTS", "plot_ablation", "plot_all", "plot_auc_curve",
            "plot_implicit_vs_unrolled", "recall_curve"]

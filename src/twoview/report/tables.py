@@ -1,20 +1,12 @@
-"""Markdown and LaTeX tables of :mod:`twoview.report` (the paper's Tables I/II layout)."""
+"""Markdown and LaTeX tables of the report (the paper's Tables I/II layout)."""
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from twoview.report import Record
+from twoview.report.records import ABLATION_VARS, Record
 
-__all__ = ["ABLATION_VARS", "format_latex", "format_markdown", "tex_escape"]
-
-ABLATION_VARS: dict[str, str] = {
-    "solver.p": "p", "solver.eps": "eps", "solver.max_iters": "K",
-    "model.iterations": "M", "solver.backward": "backward", "model.use_tau": "tau",
-}
-"""Config keys labelled in the tables, and their short names."""
+__all__ = ["format_latex", "format_markdown", "tex_escape"]
 
 
 def _num(x: float, spec: str) -> str:

@@ -1,0 +1,107 @@
+"""Collect the results of runs and multiruns into paper-style tables and plots.
+
+``python -m twoview.report <run or multirun dir> [--out DIR] [--bench FILE ...]`` finds
+every results file under the directory (eval.py's ``results.json`` and train.py's
+``final_eval/<benchmark>/<estimator>.json``, recognised by the
+:mod:`twoview.evaluation` schema), labels each one with the ablation variables of its run
+(read from ``config_resolved.yaml`` and ``.hydra/overrides.yaml``) and writes into ``--out``
+(default ``<dir>/report``):
+
+* ``results.md`` and ``results.tex``: one table per benchmark in the layout of the
+  paper's Tables I/II (category, method, AUC@5/10/20 in %, plus pairs, failures, ms/pair);
+* ``auc_curve.png``: recall vs pose-error threshold (0-30 deg), one subplot per benchmark;
+* ``ablation_p.png``, ``ablation_eps.png``, ``ablation_iters.png``: AUC vs the variable,
+  written only when the variable takes several values across runs;
+* ``implicit_vs_unrolled.png``: memory and time bars from the JSON of
+  ``benchmarks/ihls.py`` / ``benchmarks/train_step.py`` found under the dir or passed with
+  ``--bench``.
+
+The package: :mod:`~twoview.report.records` reads the files into rows,
+:mod:`~twoview.report.tables` and :mod:`~twoview.report.plots` draw them; this module
+writes them all.
+
+Example:
+    >>> paths = write_report("multirun/train/2025-01-01_00-00-00_000000")
+    >>> print(paths["results.md"].read_text())
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+
+from twoview.report.plots import plot_all
+from twoview.report.records import (
+    ABLATION_VARS,
+    CATEGORIES,
+    Record,
+    collect,
+    is_bench_json,
+    load_record,
+    rows_by_benchmark,
+)
+from twoview.report.tables import format_latex, format_markdown
+
+__all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_latex",
+           "format_markdown", "load_record", "main", "rows_by_benchmark", "write_report"]
+
+
+def write_report(root: str | Path, out: str | Path | None = None,
+                 bench: Sequence[str | Path] = ()) -> dict[str, Path]:
+    """Collect the results under ``root`` and write the tables and plots.
+
+    Args:
+        root: a run or multirun directory.
+        out: output directory (default ``<root>/report``).
+        bench: extra ``benchmarks/ihls.py`` / ``train_step.py`` JSON files.
+
+    Returns:
+        ``{file name: path}`` of every file written.
+
+    Raises:
+        FileNotFoundError: when ``root`` or a ``bench`` file does not exist.
+        ValueError: when no results file is found, a results file lacks a field, or a
+            ``bench`` file is not a benchmark JSON.
+    """
+    root = Path(root)
+    out_dir = Path(out) if out is not None else root / "report"
+    records, bench_data = collect(root, exclude=out_dir.resolve())
+    for path in map(Path, bench):
+        data = json.loads(path.read_text())
+        if not is_bench_json(data):
+            raise ValueError(f"{path}: not a benchmarks/ihls.py or train_step.py JSON "
+                             "(no 'backward' or 'rows' list)")
+        bench_data.append((path, data))
+    if not records:
+        raise ValueError(f"{root}: no results files (results.json or final_eval/*/*.json)")
+    rows_by = rows_by_benchmark(records)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {"results.md": out_dir / "results.md", "results.tex": out_dir / "results.tex"}
+    written["results.md"].write_text(format_markdown(rows_by))
+    written["results.tex"].write_text(format_latex(rows_by))
+    written.update(plot_all(rows_by, bench_data, out_dir))
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit status (errors are printed as one line)."""
+    parser = argparse.ArgumentParser(prog="python -m twoview.report",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("dir", type=Path, help="a run or multirun directory")
+    parser.add_argument("--out", type=Path, default=None, help="default: <dir>/report")
+    parser.add_argument("--bench", type=Path, action="append", default=[],
+                        help="a benchmarks/ihls.py or train_step.py JSON (repeatable)")
+    args = parser.parse_args(argv)
+    try:
+        written = write_report(args.dir, args.out, args.bench)
+    except (ValueError, FileNotFoundError, json.JSONDecodeError, yaml.YAMLError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    for path in written.values():
+        print(f"wrote {path}")
+    return 0
