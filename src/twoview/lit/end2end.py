@@ -9,14 +9,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
-from twoview.lit.common import (
-    PoseAUCLogging,
-    final_pose_errors,
-    match_precision,
-    optimizer_with_warmup,
-    plain,
-)
-from twoview.metrics import PoseAUC
+from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
+from twoview.metrics import PoseAUC, final_pose_errors, match_precision
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
 MIN_MATCHES = 8

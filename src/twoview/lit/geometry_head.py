@@ -8,8 +8,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
-from twoview.lit.common import PoseAUCLogging, final_pose_errors, optimizer_with_warmup, plain
-from twoview.metrics import PoseAUC
+from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
+from twoview.metrics import PoseAUC, final_pose_errors
 
 MODEL_KEYS = ("x0", "x1", "tau", "mask", "K0", "K1")
 

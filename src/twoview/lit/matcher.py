@@ -9,7 +9,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
-from twoview.lit.common import match_precision, optimizer_with_warmup, plain
+from twoview.lit.common import optimizer_with_warmup, plain
+from twoview.metrics import match_precision
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
 
