@@ -12,7 +12,7 @@ from twoview.data import RenderedTwoView, collate_pairs
 from twoview.data.supervised import WithGTMatches, virtual_matches
 from twoview.geometry import fundamental_from_essential, sampson_distance, skew
 from twoview.lit import EndToEndModule, ImagePairDataModule, MatcherModule, load_head_module
-from twoview.lit.end2end import pad_differentiable
+from twoview.models.matchers import Matches, pad_matches
 
 SIZE = (96, 128)
 MATCHER = {"_target_": "twoview.models.matchers.LoFTRMatcher", "config": "outdoor",
@@ -65,13 +65,13 @@ def test_virtual_matches_are_exact() -> None:
     assert x0.shape == (100, 2) and float(d.max()) < 1e-3
 
 
-def test_pad_differentiable_keeps_the_graph_and_the_most_confident() -> None:
+def test_pad_matches_keeps_the_graph_and_the_most_confident() -> None:
     k0 = torch.arange(10, dtype=torch.float32).repeat(2, 1).T.contiguous()
     k1 = k0.clone().requires_grad_(True)
     tau = torch.zeros(10, 4)
     tau[:, 0] = torch.tensor([0.1, 0.9, 0.5, 0.2, 0.8, 0.3, 0.7, 0.6, 0.4, 0.05])
     b = torch.tensor([0, 0, 0, 0, 0, 0, 1, 1, 1, 1])
-    out = pad_differentiable(k0, k1, tau, b, batch_size=3, max_matches=4)
+    out = pad_matches(Matches(k0, k1, b, tau, batch_size=3), max_matches=4, min_length=8)
     assert out["x0"].shape == (3, 8, 2)  # N >= 8 for the 8-point solve
     assert out["mask"].sum(-1).tolist() == [4, 4, 0]
     assert out["num_matches"].tolist() == [6, 4, 0]

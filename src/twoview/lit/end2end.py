@@ -11,48 +11,10 @@ from torch import Tensor
 
 from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
 from twoview.metrics import PoseAUC, final_pose_errors, match_precision
+from twoview.models.matchers.base import Matches, pad_matches
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
 MIN_MATCHES = 8
-
-
-def pad_differentiable(
-    kpts0: Tensor, kpts1: Tensor, tau: Tensor, batch_idx: Tensor, batch_size: int,
-    max_matches: int,
-) -> dict[str, Tensor]:
-    """Scatter flat matches into (B, N, .) padded tensors, keeping the autograd graph.
-
-    A pair with more than ``max_matches`` keeps its most confident ones (``tau[:, 0]``).
-    N = max(min(largest count, max_matches), 8), so the head always gets N >= 8 rows.
-
-    Args:
-        kpts0, kpts1: (M, 2) pixel matches; tau: (M, 4); batch_idx: (M,) int64.
-        batch_size: B.
-        max_matches: cap on N.
-
-    Returns:
-        ``x0``, ``x1`` (B, N, 2), ``tau`` (B, N, 4), ``mask`` (B, N) bool and
-        ``num_matches`` (B,) int64 (before the cap), on the device of ``kpts0``.
-    """
-    dev = kpts0.device
-    counts = torch.bincount(batch_idx, minlength=batch_size)
-    # rank of each match inside its pair by decreasing confidence
-    order = torch.argsort(tau[:, 0].detach(), descending=True, stable=True)
-    order = order[torch.argsort(batch_idx[order], stable=True)]
-    starts = torch.cumsum(counts, 0) - counts
-    rank = torch.empty_like(order)
-    rank[order] = torch.arange(order.numel(), device=dev) - starts[batch_idx[order]]
-    keep = rank < max_matches
-    n = max(min(int(counts.max()) if counts.numel() else 0, max_matches), MIN_MATCHES)
-    b, r = batch_idx[keep], rank[keep]
-    out: dict[str, Tensor] = {}
-    for key, value in (("x0", kpts0), ("x1", kpts1), ("tau", tau)):
-        pad = value.new_zeros(batch_size, n, value.shape[-1])
-        out[key] = pad.index_put((b, r), value[keep])
-    mask = torch.zeros(batch_size, n, dtype=torch.bool, device=dev)
-    out["mask"] = mask.index_put((b, r), torch.ones_like(b, dtype=torch.bool))
-    out["num_matches"] = counts
-    return out
 
 
 def head_state_dict(path: str) -> dict[str, Tensor]:
@@ -168,9 +130,8 @@ class EndToEndModule(PoseAUCLogging):
         with torch.no_grad():
             m = self.matcher(batch["image0"], batch["image1"], batch.get("mask0"),
                              batch.get("mask1"))
-        dev = batch["K0"].device
-        return pad_differentiable(m.kpts0.to(dev), m.kpts1.to(dev), m.tau.to(dev),
-                                  m.batch_idx.to(dev), m.batch_size, self.hparams.max_matches)
+        padded = pad_matches(m, self.hparams.max_matches, min_length=MIN_MATCHES)
+        return {k: v.to(batch["K0"].device) for k, v in padded.items()}
 
     def train_matches(self, batch: dict[str, Any]) -> tuple[dict[str, Tensor], Tensor,
                                                             dict[str, Tensor]]:
@@ -179,9 +140,9 @@ class EndToEndModule(PoseAUCLogging):
         out = self.matcher.forward_train(batch, spv)
         loss_match, logs = self.match_loss(out, spv)
         pred = ~out["gt_mask"]
-        padded = pad_differentiable(out["kpts0"][pred], out["kpts1"][pred], out["tau"][pred],
-                                    out["b_ids"][pred], batch["image0"].shape[0],
-                                    self.hparams.max_matches)
+        matches = Matches(out["kpts0"][pred], out["kpts1"][pred], out["b_ids"][pred],
+                          out["tau"][pred], batch_size=batch["image0"].shape[0])
+        padded = pad_matches(matches, self.hparams.max_matches, min_length=MIN_MATCHES)
         return padded, loss_match, logs
 
     # ------------------------------------------------------------------ steps

@@ -90,53 +90,65 @@ class Matches:
                 "tau": self.tau, "batch_size": self.batch_size}
 
 
-def pad_matches(matches: Matches, max_matches: int | None = None) -> dict[str, Tensor]:
+def pad_matches(matches: Matches, max_matches: int | None = None,
+                min_length: int | None = None) -> dict[str, Tensor]:
     """Pad each pair's matches into the (B, N, ...) per-match contract of the datasets.
 
     A pair with more than ``max_matches`` matches keeps the ``max_matches`` of highest
-    confidence ``tau[:, 0]`` (ties: lower index first), still in their original order.
+    confidence ``tau[:, 0]`` (ties: lower index first), still in their original order. The
+    padding is differentiable: the outputs keep the autograd graph of ``kpts0``, ``kpts1``
+    and ``tau`` (the end-to-end stage trains the matcher through them).
 
     Args:
         matches: matches of B pairs.
-        max_matches: padded length N; None pads to the largest count (at least 1).
+        max_matches: the cap on the matches kept per pair (None: no cap).
+        min_length: None pads to N = ``max_matches`` exactly (the largest count, at least
+            1, when ``max_matches`` is None), so fixed-size items collate; an int pads to
+            N = max(largest kept count, ``min_length``) instead (e.g. 8 rows for the
+            8-point solve, without ``max_matches`` rows of padding per batch).
 
     Returns:
         dict with ``x0``, ``x1``: (B, N, 2) float32; ``tau``: (B, N, 4) float32; ``mask``:
         (B, N) bool, True on real matches (padded rows are zero); ``num_matches``: (B,)
-        int64 matches per pair before truncation.
+        int64 matches per pair before truncation. On the device of ``matches.kpts0``.
 
     Raises:
-        ValueError: when ``max_matches < 1``.
+        ValueError: when ``max_matches < 1`` or ``min_length < 1``.
     """
-    counts = matches.counts()
-    b = matches.batch_size
-    if max_matches is None:
-        n = max(int(counts.max()) if b else 0, 1)
+    if max_matches is not None and int(max_matches) < 1:
+        raise ValueError(f"max_matches must be >= 1, got {max_matches}")
+    if min_length is not None and int(min_length) < 1:
+        raise ValueError(f"min_length must be >= 1, got {min_length}")
+    b, dev = matches.batch_size, matches.kpts0.device
+    batch_idx = matches.batch_idx.to(dev)
+    counts = torch.bincount(batch_idx, minlength=b)
+    cap = len(matches) if max_matches is None else int(max_matches)
+    # rank of each match inside its pair by decreasing confidence (stable: ties by index)
+    order = torch.argsort(matches.tau[:, 0].detach().to(dev), descending=True, stable=True)
+    order = order[torch.argsort(batch_idx[order], stable=True)]
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(order.numel(), device=dev) - starts[batch_idx[order]]
+    kept = torch.nonzero(rank < cap).flatten()  # ascending index: the original order
+    kept_b = batch_idx[kept]
+    kept_counts = torch.bincount(kept_b, minlength=b)
+    by_pair = torch.argsort(kept_b, stable=True)
+    slot = torch.empty_like(kept)
+    slot[by_pair] = (torch.arange(kept.numel(), device=dev)
+                     - (torch.cumsum(kept_counts, 0) - kept_counts)[kept_b[by_pair]])
+    largest = int(kept_counts.max()) if b else 0
+    if min_length is not None:
+        n = max(largest, int(min_length))
     else:
-        n = int(max_matches)
-        if n < 1:
-            raise ValueError(f"max_matches must be >= 1, got {max_matches}")
+        n = max(largest, 1) if max_matches is None else int(max_matches)
     f32 = torch.float32
-    out = {
-        "x0": torch.zeros(b, n, 2, dtype=f32),
-        "x1": torch.zeros(b, n, 2, dtype=f32),
-        "tau": torch.zeros(b, n, TAU_CHANNELS, dtype=f32),
-        "mask": torch.zeros(b, n, dtype=torch.bool),
-        "num_matches": counts.to(torch.int64),
-    }
-    order = torch.argsort(matches.batch_idx, stable=True)
-    bounds = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
-    for i in range(b):
-        rows = order[int(bounds[i]):int(bounds[i + 1])]
-        if rows.numel() > n:
-            conf = matches.tau[rows, 0].detach().cpu().numpy()
-            keep = np.sort(np.argsort(-conf, kind="stable")[:n])
-            rows = rows[torch.from_numpy(keep)]
-        k = rows.numel()
-        out["x0"][i, :k] = matches.kpts0[rows].to(f32)
-        out["x1"][i, :k] = matches.kpts1[rows].to(f32)
-        out["tau"][i, :k] = matches.tau[rows].to(f32)
-        out["mask"][i, :k] = True
+    out: dict[str, Tensor] = {}
+    for key, value in (("x0", matches.kpts0), ("x1", matches.kpts1), ("tau", matches.tau)):
+        pad = torch.zeros(b, n, value.shape[-1], dtype=f32, device=dev)
+        out[key] = pad.index_put((kept_b, slot), value[kept].to(dev, f32))
+    mask = torch.zeros(b, n, dtype=torch.bool, device=dev)
+    out["mask"] = mask.index_put((kept_b, slot), torch.ones_like(kept_b, dtype=torch.bool))
+    out["num_matches"] = counts.to(torch.int64)
     return out
 
 
