@@ -14,7 +14,9 @@ import pytest
 import torch
 
 from twoview.data import RenderedTwoView
-from twoview.data.rendered import _sample_bilinear, cast_rays, gt_matches, warp_points
+from twoview.data.depth_matches import gt_matches
+from twoview.data.rendered import cast_rays
+from twoview.geometry.warp import warp_points, warp_with_depth
 
 ROOT = Path(__file__).resolve().parents[2]
 H, W = 240, 320
@@ -90,19 +92,45 @@ def test_timing(ds: RenderedTwoView) -> None:
     assert time.perf_counter() - start < 0.5  # ~65 ms on one core; loose for shared CI
 
 
-def test_warp_points_numpy_torch_and_map(items: list[dict]) -> None:
+def _warp(x0, z0, K0, K1, T) -> tuple[torch.Tensor, torch.Tensor]:  # noqa: ANN001
+    """warp_points of one pair's (N, 2) pixels at (N,) depths (numpy or torch)."""
+    x1, z1 = warp_points(*(torch.as_tensor(np.asarray(v), dtype=torch.float64)[None]
+                           for v in (x0, z0, K0, K1, T)))
+    return x1[0], z1[0]
+
+
+def _sample_bilinear(depth: torch.Tensor, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Bilinear depth at (N, 2) points of an (H, W) map; valid where all 4 taps are > 0."""
+    h, w = depth.shape
+    x, y = xy[:, 0], xy[:, 1]
+    inside = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
+    x, y = x.clamp(0, w - 1), y.clamp(0, h - 1)
+    x0, y0 = x.floor().long().clamp(max=w - 2), y.floor().long().clamp(max=h - 2)
+    ax, ay = x - x0, y - y0
+    taps = [depth[y0, x0], depth[y0, x0 + 1], depth[y0 + 1, x0], depth[y0 + 1, x0 + 1]]
+    val = ((1 - ay) * ((1 - ax) * taps[0] + ax * taps[1])
+           + ay * ((1 - ax) * taps[2] + ax * taps[3]))
+    valid = inside & torch.stack(taps).gt(0).all(0)
+    return torch.where(valid, val, torch.zeros_like(val)), valid
+
+
+def test_warp_with_depth_map_equals_warp_at_pixel_depths(items: list[dict]) -> None:
+    """Reading depth0 at integer pixels is the warp of those pixels at their depths."""
     item = items[0]
     x0 = torch.tensor([[10.0, 20.0], [100.0, 150.0], [300.0, 5.0]])
     d = item["depth0"][x0[:, 1].long(), x0[:, 0].long()]
-    a, za = warp_points(x0, d, item["K0"], item["K1"], item["T_0to1"])
-    b, zb = warp_points(x0, item["depth0"], item["K0"], item["K1"], item["T_0to1"])
-    c, zc = warp_points(x0.numpy(), d.numpy(), item["K0"].numpy(), item["K1"].numpy(),
-                        item["T_0to1"].numpy())
-    assert isinstance(c, np.ndarray) and c.shape == (3, 2) and zc.shape == (3,)
-    assert torch.allclose(a, b) and torch.allclose(za, zb)
-    assert np.allclose(a.numpy(), c, atol=1e-3)
-    bad, zbad = warp_points(x0[:1], torch.zeros(1), item["K0"], item["K1"], item["T_0to1"])
-    assert torch.isnan(bad).all() and zbad[0] == 0
+    a, za = _warp(x0, d, item["K0"], item["K1"], item["T_0to1"])
+    b, valid = warp_with_depth(x0[None], item["depth0"][None], item["depth1"][None],
+                               item["K0"][None], item["K1"][None], item["T_0to1"][None])
+    c, zc = _warp(x0.numpy(), d.numpy(), item["K0"].numpy(), item["K1"].numpy(),
+                  item["T_0to1"].numpy())
+    assert c.shape == (3, 2) and zc.shape == (3,) and bool((za > 0).all())
+    assert torch.allclose(a.float(), b[0]) and torch.equal(a, c) and torch.equal(za, zc)
+    depth0 = item["depth0"].clone()
+    depth0[20, 10] = 0.0
+    _, bad = warp_with_depth(x0[None], depth0[None], item["depth1"][None], item["K0"][None],
+                             item["K1"][None], item["T_0to1"][None])
+    assert not bool(bad[0, 0]) and bad[0, 1:].tolist() == valid[0, 1:].tolist()
 
 
 def _backproject(x: torch.Tensor, z: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -119,9 +147,9 @@ def test_supervision_depth_and_reprojection(items: list[dict], index: int) -> No
     idx = rng.choice(flat, 2000, replace=False)
     x0 = torch.from_numpy(np.stack([idx % W, idx // W], 1).astype(np.float64))
     d0 = item["depth0"].double().ravel()[torch.from_numpy(idx)]
-    x1, z1 = warp_points(x0, d0, item["K0"], item["K1"], item["T_0to1"])
-    x1, z1 = x1.double(), z1.double()
-    read, valid = _sample_bilinear(item["depth1"].double(), torch.nan_to_num(x1, nan=-1.0))
+    x1, z1 = _warp(x0, d0, item["K0"], item["K1"], item["T_0to1"])
+    read, valid = _sample_bilinear(item["depth1"].double(), x1)
+    valid &= z1 > 0
     assert valid.float().mean() > 0.5  # the views overlap
     rel = (read[valid] - z1[valid]).abs() / z1[valid]
     visible = rel < 1e-2
@@ -177,14 +205,18 @@ def test_occlusion_check_matches_analytic_visibility() -> None:
     ys, xs = np.mgrid[0:H:3, 0:W:3]
     x0 = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float64)
     d0, plane0, uv0 = cast_rays(scene, K0, T0, x0)
-    x1, _ = warp_points(x0, d0, K0, K1, T1 @ np.linalg.inv(T0))
-    inside = (x1[:, 0] >= 0) & (x1[:, 1] >= 0) & (x1[:, 0] <= W - 1) & (x1[:, 1] <= H - 1)
-    _, plane1, uv1 = cast_rays(scene, K1, T1, np.nan_to_num(x1[inside]))
+    T = T1 @ np.linalg.inv(T0)
+    x1, z1 = (v.numpy() for v in _warp(x0, d0, K0, K1, T))
+    inside = ((x1[:, 0] >= 0) & (x1[:, 1] >= 0) & (x1[:, 0] <= W - 1) & (x1[:, 1] <= H - 1)
+              & (z1 > 0))
+    _, plane1, uv1 = cast_rays(scene, K1, T1, x1[inside])
     seen = (plane1 == plane0[inside]) & (np.linalg.norm(uv1 - uv0[inside], axis=1) < 1e-3)
     assert (~seen).sum() > 50  # occlusions exist in this pair
-    read, ok = _sample_bilinear(item["depth1"].double(), torch.from_numpy(x1[inside]))
-    z1 = torch.from_numpy(warp_points(x0, d0, K0, K1, T1 @ np.linalg.inv(T0))[1][inside])
-    kept = (ok & ((read - z1).abs() <= 1e-2 * z1)).numpy()
+    # gt_matches' check: warp_with_depth with its default tolerance
+    f64 = [torch.as_tensor(np.asarray(v), dtype=torch.float64)[None]
+           for v in (x0, item["depth0"], item["depth1"], K0, K1, T)]
+    _, ok = warp_with_depth(*f64, depth_tol=1e-2)
+    kept = ok[0].numpy()[inside]
     assert (kept == seen).mean() > 0.98
     assert (kept & ~seen).mean() < 0.005  # occluded points are (almost) never kept
 

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 from torch.utils.data import default_collate
 
 from twoview.data import RenderedTwoView
-from twoview.data.rendered import warp_points
 from twoview.geometry import warp_with_depth
+from twoview.geometry.warp import warp_points
 
 H, W = 120, 160
 
@@ -74,16 +75,41 @@ def test_zero_depth_is_invalid() -> None:
     assert valid.tolist() == [[True, False]]
 
 
-def test_matches_rendered_warp_points(pairs: dict) -> None:
+def _closed_form_warp(x0: torch.Tensor, depth0: torch.Tensor, K0: torch.Tensor,
+                      K1: torch.Tensor, T: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """One pair's warp in numpy float64, the depth read at the nearest pixel."""
+    x = x0.double().numpy()
+    d = depth0.double().numpy()[np.round(x[:, 1]).astype(int), np.round(x[:, 0]).astype(int)]
+    X0 = np.c_[x, np.ones(len(x))] @ np.linalg.inv(K0.double().numpy()).T * d[:, None]
+    T = T.double().numpy()
+    X1 = X0 @ T[:3, :3].T + T[:3, 3]
+    p = X1 @ K1.double().numpy().T
+    return p[:, :2] / p[:, 2:], X1[:, 2]
+
+
+def test_matches_closed_form_warp(pairs: dict) -> None:
     x0 = _pixels(2, step=3)
     x1, valid = _warp01(pairs, x0)
     assert valid.float().mean() > 0.5
     for b in range(2):
-        ref, z1 = warp_points(x0[b], pairs["depth0"][b], pairs["K0"][b], pairs["K1"][b],
-                              pairs["T_0to1"][b])
-        sel = valid[b]
+        ref, z1 = _closed_form_warp(x0[b], pairs["depth0"][b], pairs["K0"][b], pairs["K1"][b],
+                                    pairs["T_0to1"][b])
+        sel = valid[b].numpy()
         assert bool((z1[sel] > 0).all())
-        torch.testing.assert_close(x1[b][sel], ref[sel], rtol=0, atol=1e-3)
+        torch.testing.assert_close(x1[b][valid[b]], torch.from_numpy(ref[sel]).float(), rtol=0,
+                                   atol=1e-3)
+
+
+def test_warp_points_is_the_warp_of_warp_with_depth(pairs: dict) -> None:
+    x0 = _pixels(2, step=4).double()
+    z0 = pairs["depth0"][:, ::4, ::4].reshape(2, -1).double()
+    x1, z1 = warp_points(x0, z0, pairs["K0"], pairs["K1"], pairs["T_0to1"])
+    ref, valid = _warp01(pairs, x0)
+    assert x1.dtype == z1.dtype == torch.float64 and z1.shape == (2, x0.shape[1])
+    assert bool((z1[valid] > 0).all()) and bool(torch.isfinite(x1).all())
+    torch.testing.assert_close(x1[valid], ref[valid], rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="z0"):
+        warp_points(x0, z0[:, :-1], pairs["K0"], pairs["K1"], pairs["T_0to1"])
 
 
 def test_round_trip_returns_to_start(pairs: dict) -> None:

@@ -18,7 +18,9 @@ Example:
     >>> item = ds[3]
     >>> item["pair_id"], item["image0"].shape, item["depth0"].shape
     ('rendered_test/000003', torch.Size([1, 240, 320]), torch.Size([240, 320]))
-    >>> x0, x1 = gt_matches(item, num=512)
+
+The ground-truth correspondences of a pair come from its depth maps
+(:func:`twoview.data.depth_matches.gt_matches`).
 """
 
 from __future__ import annotations
@@ -33,19 +35,14 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-# the depth-warped ground truth lives in depth_matches.py; re-exported here
-from twoview.data.depth_matches import _sample_bilinear, gt_matches, warp_points  # noqa: F401
-
 __all__ = [
     "TEXTURE_NAMES",
     "RenderedTwoView",
     "Scene",
     "cast_rays",
-    "gt_matches",
     "make_scene",
     "render_view",
     "sample_cameras",
-    "warp_points",
 ]
 
 TEXTURE_NAMES = ("astronaut", "camera", "coffee", "chelsea", "brick", "grass", "gravel",

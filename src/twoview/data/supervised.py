@@ -24,6 +24,7 @@ from torch.utils.data import Dataset
 
 from twoview.data.depth_matches import gt_matches
 from twoview.data.rendered import SPLIT_CODES
+from twoview.geometry.warp import warp_points
 
 __all__ = ["WithGTMatches", "virtual_matches"]
 
@@ -44,21 +45,19 @@ def virtual_matches(
     Returns:
         x0, x1: (V, 2) float32 pixels with x1^T F_gt x0 = 0 exactly (up to rounding).
     """
-    K0 = np.asarray(K0, np.float64)
-    K1 = np.asarray(K1, np.float64)
-    T = np.asarray(T_0to1, np.float64)
+    f64 = torch.float64
+    K0, K1, T = (torch.as_tensor(np.asarray(m, np.float64))[None] for m in (K0, K1, T_0to1))
     h, w = image_hw
     out0, out1 = [], []
     have = 0
     for _ in range(20):
         x = np.stack([rng.uniform(0, w - 1, 2 * num), rng.uniform(0, h - 1, 2 * num)], 1)
         z = np.exp(rng.uniform(np.log(depth_range[0]), np.log(depth_range[1]), 2 * num))
-        X0 = (np.c_[x, np.ones(len(x))] @ np.linalg.inv(K0).T) * z[:, None]
-        X1 = X0 @ T[:3, :3].T + T[:3, 3]
-        ok = X1[:, 2] > 1e-3
-        p = X1[ok] @ K1.T
+        x1, z1 = warp_points(torch.from_numpy(x)[None], torch.from_numpy(z).to(f64)[None],
+                             K0, K1, T)
+        ok = (z1[0] > 1e-3).numpy()
         out0.append(x[ok])
-        out1.append(p[:, :2] / p[:, 2:])
+        out1.append(x1[0].numpy()[ok])
         have += int(ok.sum())
         if have >= num:
             break
