@@ -10,8 +10,9 @@ import torch
 
 from twoview.data import RenderedTwoView, collate_pairs
 from twoview.data.supervised import WithGTMatches, virtual_matches
+from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.geometry import fundamental_from_essential, sampson_distance, skew
-from twoview.lit import EndToEndModule, ImagePairDataModule, MatcherModule, load_head_module
+from twoview.lit import EndToEndModule, ImagePairDataModule, MatcherModule
 from twoview.models.matchers import Matches, pad_matches
 
 SIZE = (96, 128)
@@ -154,10 +155,13 @@ def test_end2end_checkpoint_round_trip(tmp_path: Path) -> None:
     trainer.strategy.connect(module)
     path = tmp_path / "e2e.ckpt"
     trainer.save_checkpoint(path)
-    loaded = load_head_module(path)
-    assert isinstance(loaded, EndToEndModule)
+    loaded = EndToEndModule.load_from_checkpoint(str(path))
     for key, value in module.state_dict().items():
         assert torch.equal(value, loaded.state_dict()[key]), key
+    head, hparams = head_from_checkpoint(path)
+    assert type(head) is type(module.head) and hparams["max_matches"] == 128
+    for key, value in module.head.state_dict().items():
+        assert torch.equal(value, head.state_dict()[key]), key
     # the learned estimator and the matcher weights both come from the same file
     from twoview.estimators import build
     from twoview.models.matchers import LoFTRMatcher

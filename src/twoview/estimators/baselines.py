@@ -13,8 +13,9 @@
   consensus local optimisation; ``sampler="uniform"`` gives plain ``cv2.USAC_MAGSAC`` on
   the sorted matches. The pose is ``cv2.recoverPose`` on the MAGSAC++ inliers.
 
-Both load a ``twoview.lit.GeometryHeadModule`` checkpoint (``build(name, ckpt=PATH)``) or
-take a module directly (``build(name, head=module)``).
+Both load the head of a ``GeometryHeadModule`` checkpoint (``build(name, ckpt=PATH)``, read by
+:func:`twoview.estimators.checkpoints.head_from_checkpoint`) or take a module directly
+(``build(name, head=module)``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import torch
 from torch import nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
+from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.estimators.learned import LearnedEstimator
 from twoview.estimators.opencv import (
     essential_to_fundamental,
@@ -45,7 +47,8 @@ def load_head(name: str, ckpt: str | Path | None, head: nn.Module | None,
     """The head of a GeometryHeadModule checkpoint (or ``head`` itself) and its hparams.
 
     Raises:
-        ValueError: if neither or both of ``ckpt`` and ``head`` are given.
+        ValueError: if neither or both of ``ckpt`` and ``head`` are given, or ``ckpt`` is
+            not a readable head checkpoint (the message names it).
         FileNotFoundError: if ``ckpt`` does not exist (the message names it).
     """
     if (ckpt is None) == (head is None):
@@ -55,10 +58,7 @@ def load_head(name: str, ckpt: str | Path | None, head: nn.Module | None,
     path = Path(ckpt)
     if not path.is_file():
         raise FileNotFoundError(f"{name} estimator: checkpoint not found: {path}")
-    from twoview.lit.loading import load_head_module
-
-    module = load_head_module(path, map_location=device)
-    return module.head, dict(getattr(module, "hparams", {}))
+    return head_from_checkpoint(path, device=device)
 
 
 class _SoftmaxVoteHead(nn.Module):

@@ -1,7 +1,8 @@
 """The learned estimator: a trained :class:`twoview.models.GeometryHead` in the estimator slot.
 
-``twoview.models`` and ``twoview.lit`` are imported lazily (inside functions), so the
-classic estimators and the benchmark never pull in the network code.
+A checkpoint's head is rebuilt by :func:`twoview.estimators.checkpoints.head_from_checkpoint`
+from its config (``hyper_parameters.model``, a ``_target_`` into :mod:`twoview.models`), so
+this module imports no network code until a checkpoint is loaded.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
+from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.geometry import essential_from_fundamental, weighted_pose_from_essential
 from twoview.geometry.refine import cheirality_voters
 
@@ -100,21 +102,20 @@ class LearnedEstimator(Estimator):
 
         Raises:
             FileNotFoundError: if ``path`` does not exist (the message names it).
+            ValueError: naming the file, when it is corrupt, truncated or holds no head
+                (:func:`~twoview.estimators.checkpoints.head_from_checkpoint`).
         """
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"learned estimator: checkpoint not found: {path}")
-        from twoview.lit.loading import load_head_module
-
-        module = load_head_module(path, map_location=device)
-        hparams = getattr(module, "hparams", {})
+        head, hparams = head_from_checkpoint(path, device=device)
         if inlier_threshold is None:
             inlier_threshold = float(hparams.get("inlier_threshold", 0.5))
         if polish_iterations is None:
             polish_iterations = int(hparams.get("polish_iterations", 10))
         if polish_kernel_px is None:
             polish_kernel_px = hparams.get("polish_kernel_px", 1.0)
-        est = cls(module.head, device=device, mode=mode, inlier_threshold=inlier_threshold,
+        est = cls(head, device=device, mode=mode, inlier_threshold=inlier_threshold,
                   eval_iterations=eval_iterations, polish_iterations=polish_iterations,
                   polish_kernel_px=polish_kernel_px)
         est.checkpoint = str(path)
@@ -229,7 +230,8 @@ def build_learned(
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
     Raises:
-        ValueError: if neither or both of ``ckpt`` and ``head`` are given.
+        ValueError: if neither or both of ``ckpt`` and ``head`` are given, or ``ckpt`` is
+            not a readable head checkpoint.
         FileNotFoundError: if ``ckpt`` does not exist.
     """
     if (ckpt is None) == (head is None):

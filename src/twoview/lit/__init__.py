@@ -4,8 +4,7 @@ from twoview.lit.datamodule import SyntheticDataModule
 from twoview.lit.end2end import EndToEndModule
 from twoview.lit.geometry_head import GeometryHeadModule
 from twoview.lit.image_datamodule import ImagePairDataModule
-from twoview.lit.loading import load_head_module
 from twoview.lit.matcher import MatcherModule
 
 __all__ = ["EndToEndModule", "GeometryHeadModule", "ImagePairDataModule", "MatcherModule",
-           "SyntheticDataModule", "load_head_module"]
+           "SyntheticDataModule"]

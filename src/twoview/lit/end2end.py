@@ -9,30 +9,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
+from twoview.estimators.checkpoints import head_state_dict
 from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
 from twoview.metrics import PoseAUC, final_pose_errors, match_precision
 from twoview.models.matchers.base import Matches, pad_matches
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
 MIN_MATCHES = 8
-
-
-def head_state_dict(path: str) -> dict[str, Tensor]:
-    """The ``head.*`` weights of a GeometryHeadModule / EndToEndModule checkpoint.
-
-    Raises:
-        FileNotFoundError: no such file; ValueError: the checkpoint holds no head weights.
-    """
-    import os
-
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"head_weights: checkpoint not found: {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    state = state.get("state_dict", state)
-    head = {k[len("head."):]: v for k, v in state.items() if k.startswith("head.")}
-    if not head:
-        raise ValueError(f"head_weights: {path} holds no 'head.*' weights")
-    return head
 
 
 class EndToEndModule(PoseAUCLogging):
@@ -108,7 +91,11 @@ class EndToEndModule(PoseAUCLogging):
             self.matcher.load_weights(matcher_weights)
         self.head = instantiate(self.hparams.model)
         if head_weights:
-            self.head.load_state_dict(head_state_dict(head_weights), strict=True)
+            try:
+                weights = head_state_dict(head_weights)
+            except (FileNotFoundError, ValueError) as err:
+                raise type(err)(f"head_weights: {err}") from err
+            self.head.load_state_dict(weights, strict=True)
         self.loss = instantiate(self.hparams.loss)
         self.match_loss = instantiate(self.hparams.match_loss)
         if freeze_matcher:
