@@ -1,6 +1,6 @@
 """Relative-pose benchmark: run an estimator over a dataset, summarise, serialise, tabulate.
 
-Protocol (docs/NOTES.md, "Evaluation protocol"): per pair err_R and err_t in degrees
+Protocol (LoFTR / SuperGlue): per pair err_R and err_t in degrees
 (:func:`twoview.geometry.relative_pose_error` against ``T_0to1``), a failure counts as
 ``inf``; pose error = max(err_R, err_t); AUC at 5/10/20 degrees via
 :func:`twoview.metrics.pose_auc`.

@@ -10,8 +10,8 @@ The matcher is passed in as an object (layering: ``data`` never imports ``models
 called as ``matcher(image0, image1, mask0, mask1)`` and must return a
 :class:`twoview.models.matchers.Matches` (anything with ``kpts0``, ``kpts1``, ``select`` and
 ``padded``). Match order: the matcher's order is kept, never shuffled (for SIFT, the order of
-the image-0 keypoints), so OpenCV's order-dependent RANSAC gives reproducible numbers
-(docs/NOTES.md, "OpenCV behaviour").
+the image-0 keypoints), so OpenCV's RANSAC, whose result depends on the match order even with
+``cv2.setRNGSeed``, is reproducible.
 
 Example:
     >>> ds = MatchedPairs(ScanNet1500(root), SIFTMatcher(), max_matches=4096)

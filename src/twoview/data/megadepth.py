@@ -1,7 +1,7 @@
 """MegaDepth image pairs in LoFTR's layout: MegaDepth-1500 and the training / validation scenes.
 
-A scene-info ``.npz`` is a pickled dict (``np.load(path, allow_pickle=True)``; data/README.md,
-docs/NOTES.md "Datasets") with ``image_paths``, ``depth_paths`` (relative to the dataset
+A scene-info ``.npz`` is a pickled dict (``np.load(path, allow_pickle=True)``; layout in
+data/README.md) with ``image_paths``, ``depth_paths`` (relative to the dataset
 root), ``intrinsics`` (3x3 at the original resolution), ``poses`` (4x4 world-to-camera) and
 ``pair_infos``, a list of ``((i, j), overlap, central_matches)``; entries of unused images
 are None. A list file names the scene infos to use, one per line, without ``.npz``.

@@ -1,6 +1,6 @@
 """ScanNet image pairs in LoFTR's layout: the ScanNet-1500 test set and training scenes.
 
-Index files (data/README.md, docs/NOTES.md "Datasets"):
+Index files (layout in data/README.md):
 
 * pair index ``.npz``: ``name`` (P, 4) ``[scene, sub, frame0, frame1]``; the ScanNet-1500
   ``test.npz`` adds ``rel_pose`` (P, 12), the row-major 3x4 ``[R|t]`` of T_0to1; a training

@@ -98,7 +98,7 @@ class IHLSEstimator(Estimator):
     Minimises sum_n ((A f)_n^2 + eps)^(p/2), ||f|| = 1, with ``A`` the design matrix of the
     Hartley-normalised points (all matches, unit weights), then F = T1^T Pi_2(f) T0 in
     pixels, E = K1^T F K0 and a cheirality vote. Started from plain least squares IHLS
-    fails with many outliers (docs/NOTES.md); ``init`` selects the start:
+    fails with many outliers (the objective is non-convex); ``init`` selects the start:
 
     * ``"lsq"``: the least-squares solution (the solver's default start).
     * ``"magsac"``: the pixel-space ``cv2.findFundamentalMat(USAC_MAGSAC)`` F, mapped to

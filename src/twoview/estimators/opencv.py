@@ -5,7 +5,7 @@ index order) and never shuffled. OpenCV's RANSAC and USAC results depend on that
 (``cv2.setRNGSeed`` does not change them), but are deterministic for a fixed order, so a
 benchmark run is reproducible.
 
-Three estimators (docs/NOTES.md, "Evaluation protocol" and "OpenCV behaviour"):
+Three estimators:
 
 * ``ransac``: the LoFTR / SuperGlue protocol exactly, for the paper's RANSAC numbers.
 * ``magsac``: the paper's MAGSAC++ baseline, ``cv2.USAC_MAGSAC`` on the same K-normalised
@@ -209,7 +209,8 @@ class MagsacPxEstimator(Estimator):
     threshold)``, so the threshold is in pixels (verified: at 5 px it keeps all inliers of
     a 1 px-noise pair, at 1e-3 px almost none). That overload has no ``maxIters``
     argument. The pose comes from ``cv2.recoverPose`` on the K-normalised points, as for
-    ``ransac``. Much more accurate than ``magsac`` on our synthetic pairs (docs/NOTES.md).
+    ``ransac``. For E, MAGSAC++ is more accurate on pixel points with K passed in than on
+    K-normalised points at the same pixel threshold, hence this separate estimator.
 
     Args:
         threshold_px: MAGSAC++ sigma bound in pixels.

@@ -3,7 +3,7 @@
 A pair's pose error is ``max(R_err, t_err)`` in degrees. The AUC at a threshold ``thr`` is
 the area under the recall-vs-error curve on ``[0, thr]``, divided by ``thr``; the curve is
 built with a ``0`` prepended to the sorted errors and is held flat after the last error
-below ``thr`` (see docs/NOTES.md, "Evaluation protocol").
+below ``thr``.
 
 Failures (no pose, too few matches) are encoded as ``inf``. ``NaN`` is treated as ``inf``:
 a NaN error almost always comes from a failed solve, so it counts as a failure rather

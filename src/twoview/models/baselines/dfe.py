@@ -6,7 +6,7 @@ of a weight network's logits, a Hartley-normalised weighted 8-point solve, then
 symmetric epipolar distance of each match under the previous estimate. The whole unrolled
 chain is differentiated (backpropagation through time); there is no IHLS solver.
 
-"5 iterations" (docs/NOTES.md, "Baselines") is read as 5 re-weighting steps *after* the
+The paper's "5 iterations" for DFE are read as 5 re-weighting steps *after* the
 initial estimate, so the default head returns 6 estimates F_0..F_5, the same
 "M refinements, M+1 estimates" convention as :class:`twoview.models.GeometryHead`.
 """
