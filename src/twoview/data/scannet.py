@@ -15,9 +15,9 @@ and resized to ``image_size`` at load time. Training mode reads
 (4x4 camera-to-world), with ``T_0to1 = inv(T1_c2w) @ T0_c2w``.
 
 Example:
-    >>> ds = ScanNet1500("../shared/data/scannet1500_sample")
-    >>> ds[0]["pair_id"], ds[0]["image0"].shape
-    ('scene0711_00_1680_1995', torch.Size([1, 480, 640]))
+    >>> ds = ScanNet1500("data/scannet/test", "data/index/scannet_test_1500")
+    >>> ds[0]["image0"].shape
+    torch.Size([1, 480, 640])
 """
 
 from __future__ import annotations

@@ -109,8 +109,7 @@ class IHLSEstimator(Estimator):
       a large eps, where the objective is nearly quadratic, and decrease eps through
       ``eps_schedule`` (values > eps, then eps), warm-starting every stage from the last.
 
-    The default ``init="magsac"`` was chosen on the ``val`` split (100 pairs, AUC@5 in %:
-    lsq 47, gnc 53, magsac 72) and is also the best on synthetic_easy / synthetic_hard.
+    The default ``init="magsac"`` was chosen on the ``val`` split, not on the test splits.
 
     Args:
         p: robustness exponent in (0, 2].
@@ -124,7 +123,7 @@ class IHLSEstimator(Estimator):
         magsac_prob: findFundamentalMat confidence for ``init="magsac"``.
         vote_px: Sampson-distance bound (pixels, under the final F) for the matches that
             vote in the cheirality check; None (default, as the official evaluation) lets
-            all matches vote (3 px measured the same on val).
+            all matches vote.
 
     ``inliers`` are the final IRLS weights ((r^2 + eps) / eps)^((p - 2) / 2) in (0, 1].
     """
