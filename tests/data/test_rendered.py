@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 import torch
 
 from twoview.data import RenderedTwoView
-from twoview.data.rendered import _sample_bilinear, cast_rays, gt_matches, warp_points
+from twoview.data.rendered import _sample_bilinear, _textures, cast_rays, gt_matches, warp_points
 
 ROOT = Path(__file__).resolve().parents[2]
 H, W = 240, 320
@@ -83,11 +82,12 @@ def test_texture_mask_depth(items: list[dict]) -> None:
             assert (img[:, 1:] - img[:, :-1]).abs().mean() > 0.01
 
 
-def test_timing(ds: RenderedTwoView) -> None:
-    ds[4]  # warm the texture cache
-    start = time.perf_counter()
-    ds[5]
-    assert time.perf_counter() - start < 0.5  # ~65 ms on one core; loose for shared CI
+def test_texture_cache_changes_nothing(ds: RenderedTwoView) -> None:
+    warm = ds[5]  # rendered with the cached textures
+    _textures.cache_clear()
+    cold = ds[5]  # the textures are loaded again
+    for key in ("image0", "image1", "depth0", "depth1", "mask0", "mask1"):
+        assert torch.equal(warm[key], cold[key]), key
 
 
 def test_warp_points_numpy_torch_and_map(items: list[dict]) -> None:

@@ -17,6 +17,7 @@ from twoview.estimators import (
     build,
 )
 from twoview.geometry import relative_pose_error
+from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
 
 CLASSIC = ("ransac", "magsac", "magsac_px", "lsq", "ihls")
 ROBUST = ("ransac", "magsac", "magsac_px", "ihls")
@@ -267,14 +268,11 @@ def test_opencv_results_are_deterministic(easy_pairs):
 
 
 # ----------------------------------------------------------------------------- learned
-def _tiny_head():
-    models = pytest.importorskip("twoview.models", reason="twoview.models is not available")
-    if not hasattr(models, "GeometryHead"):
-        pytest.skip("twoview.models.GeometryHead is not available")
+def _tiny_head() -> GeometryHead:
     torch.manual_seed(0)
-    return models.GeometryHead(
-        models.WeightNet(models.INIT_CHANNELS, (8,)), models.WeightNet(models.REF_CHANNELS, (8,)),
-        models.IHLSSolver(max_iters=10), iterations=1,
+    return GeometryHead(
+        WeightNet(INIT_CHANNELS, (8,)), WeightNet(REF_CHANNELS, (8,)),
+        IHLSSolver(max_iters=10), iterations=1,
     )
 
 
