@@ -9,7 +9,7 @@ ends up in ``dest``. Images and depths are not fetched: see data/README.md.
 
 Usage:
     python scripts/fetch_data.py                      # download into data/index/
-    python scripts/fetch_data.py --from-dir ../shared/data/loftr_index --dest /tmp/index
+    python scripts/fetch_data.py --from-dir /path/to/loftr_index --dest /tmp/index  # offline copy
     python scripts/fetch_data.py --dry-run
 """
 

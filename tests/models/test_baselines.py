@@ -141,14 +141,14 @@ def _overfit(head, loss, b: dict, steps: int = 60) -> tuple[float, float]:
 
 
 def test_dfe_overfits_one_batch():
-    """4 pairs, N=128, 60 steps: measured first-5 mean 11.05 -> last-5 mean 4.42 (x2.5)."""
+    """4 pairs, N=128, 60 steps: the mean loss of the last 5 steps is well below the first 5."""
     torch.manual_seed(0)
     first, last = _overfit(_dfe(), TwoViewLoss(lambda_cls=1.0), _batch(4))
     assert last < first / 1.8, (first, last)
 
 
 def test_gradransac_overfits_one_batch():
-    """4 pairs, N=128, H=32, 60 steps (BCE on), seed 0: measured 8.33 -> 5.74 (x1.45).
+    """4 pairs, N=128, H=32, 60 steps (BCE on), seed 0: the loss falls.
 
     The expected loss is stochastic (Gumbel sampling), hence the smaller margin.
     """

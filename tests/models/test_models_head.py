@@ -118,7 +118,7 @@ class TestGeometryHead:
             out = _run(_head(2), b)
             d = sampson_distance(b["x0_gt"], b["x1_gt"], out["F"][-1])
         assert bool(out["converged"].all())
-        assert float(d.median(-1).values.max()) < 1.0  # measured 0.43 and 0.10 px
+        assert float(d.median(-1).values.max()) < 1.0
 
     def test_padding_invariance(self, batch):
         head = _head(2).eval()
