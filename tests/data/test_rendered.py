@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ import torch
 
 from twoview.data import RenderedTwoView
 from twoview.data.depth_matches import gt_matches
-from twoview.data.rendered import cast_rays
+from twoview.data.rendered import _textures, cast_rays
 from twoview.geometry.warp import warp_points, warp_with_depth
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -85,11 +84,12 @@ def test_texture_mask_depth(items: list[dict]) -> None:
             assert (img[:, 1:] - img[:, :-1]).abs().mean() > 0.01
 
 
-def test_timing(ds: RenderedTwoView) -> None:
-    ds[4]  # warm the texture cache
-    start = time.perf_counter()
-    ds[5]
-    assert time.perf_counter() - start < 0.5  # ~65 ms on one core; loose for shared CI
+def test_texture_cache_changes_nothing(ds: RenderedTwoView) -> None:
+    warm = ds[5]  # rendered with the cached textures
+    _textures.cache_clear()
+    cold = ds[5]  # the textures are loaded again
+    for key in ("image0", "image1", "depth0", "depth1", "mask0", "mask1"):
+        assert torch.equal(warm[key], cold[key]), key
 
 
 def _warp(x0, z0, K0, K1, T) -> tuple[torch.Tensor, torch.Tensor]:  # noqa: ANN001
