@@ -149,7 +149,7 @@ def _rot_z(deg: float) -> torch.Tensor:
 def _loftr_errors(
     R: np.ndarray, t: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray
 ) -> tuple[float, float]:
-    """LoFTR's relative_pose_error, re-typed from LoFTR's metrics code (t error folded to [0, 90]°)."""
+    """LoFTR's relative_pose_error, re-typed (t error folded to [0, 90]°)."""
     cos_t = np.clip(np.dot(t, t_gt) / (np.linalg.norm(t) * np.linalg.norm(t_gt)), -1.0, 1.0)
     err_t = np.rad2deg(np.arccos(cos_t))
     err_t = min(err_t, 180 - err_t)
