@@ -17,6 +17,7 @@ from twoview.estimators.base import (
 from twoview.estimators.classic import IHLSEstimator, LSQEstimator
 from twoview.estimators.learned import LearnedEstimator
 from twoview.estimators.opencv import MagsacEstimator, MagsacPxEstimator, RansacEstimator
+from twoview.estimators.poselib import PoseLibEstimator
 
 __all__ = [
     "ESTIMATORS",
@@ -28,6 +29,7 @@ __all__ = [
     "LearnedEstimator",
     "MagsacEstimator",
     "MagsacPxEstimator",
+    "PoseLibEstimator",
     "RansacEstimator",
     "available_estimators",
     "build",
