@@ -17,4 +17,7 @@ dataset:
   matcher: ${matcher}
   max_matches: 4096
   border_px: 0
+  # match once per pair: in memory for this run, on disk (data.match_cache) across runs
+  cache: true
+  cache_dir: ${oc.select:data.match_cache,null}
 max_pairs: null

@@ -15,4 +15,7 @@ dataset:
   max_matches: 4096
   # no border removal (LoFTR's ScanNet evaluation uses none)
   border_px: 0
+  # match once per pair: in memory for this run, on disk (data.match_cache) across runs
+  cache: true
+  cache_dir: ${oc.select:data.match_cache,null}
 max_pairs: null

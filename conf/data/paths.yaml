@@ -2,3 +2,6 @@
 #   data.root: dataset root; data.index: index folder (null: data.root). See data/README.md.
 root: null
 index: null
+# on-disk match cache of the image benchmarks (MatchedPairs cache_dir; null: none), one
+# folder per matcher configuration: a comparison or a rerun matches each pair once
+match_cache: ~/.cache/twoview/matches

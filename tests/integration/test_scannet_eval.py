@@ -51,11 +51,18 @@ def test_eval_image_benchmark_without_root_names_the_readme(tmp_path: Path) -> N
 
 @pytest.mark.skipif(not SAMPLE.is_dir(), reason=f"shared ScanNet-1500 sample absent: {SAMPLE}")
 def test_compare_on_scannet_sample(tmp_path: Path) -> None:
-    """compare mode resolves data.root and the matcher inside image benchmarks."""
+    """compare mode resolves data.root and the matcher inside image benchmarks; poselib runs
+    there, and the matcher runs once per pair (one disk-cache file each)."""
     root = os.path.relpath(SAMPLE, ROOT)
-    proc = _eval("compare=[lsq,magsac_px]", "compare_benchmarks=[scannet1500]",
-                 f"data.root={root}", "matcher=sift", "progress=false", f"hydra.run.dir={tmp_path}")
+    names = ("ransac", "magsac_px", "poselib", "ihls")
+    proc = _eval("benchmark=scannet1500", f"compare=[{','.join(names)}]",
+                 "compare_benchmarks=[scannet1500]", f"data.root={root}", "matcher=sift",
+                 f"data.match_cache={tmp_path / 'matches'}", "progress=false",
+                 f"hydra.run.dir={tmp_path}")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for name in ("lsq", "magsac_px"):
+    for name in names:
         result = json.loads((tmp_path / "compare" / "scannet1500" / f"{name}.json").read_text())
         assert result["n_pairs"] == 7 and result["per_pair"][0]["id"] == "scene0711_00_1680_1995"
+        assert name in proc.stdout
+    (key,) = (tmp_path / "matches").iterdir()
+    assert len(list(key.glob("*.pt"))) == 7

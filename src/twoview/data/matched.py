@@ -13,6 +13,16 @@ called as ``matcher(image0, image1, mask0, mask1)`` and must return a
 the image-0 keypoints), so OpenCV's order-dependent RANSAC gives reproducible numbers
 (docs/NOTES.md, "OpenCV behaviour").
 
+Caching, as glue-factory does: with ``cache_dir`` the matched fields of each pair are stored
+on disk as ``<cache_dir>/<key>/<pair>.pt``, where ``<key>`` (:attr:`MatchedPairs.cache_key`)
+hashes everything that determines them: the matcher's ``repr`` (its constructor settings),
+the size and modification time of its ``weights`` file if it names one, the dataset class
+and image size, ``max_matches`` and ``border_px``. Comparing several estimators on one
+benchmark (or rerunning it) thus runs the matcher once per pair. A matcher whose ``repr``
+holds a memory address cannot be keyed and is never disk-cached (a warning says so). Delete
+the folder after changing a matcher's code. :meth:`MatchedPairs.prepare` matches the first
+pairs up front with a progress bar.
+
 Example:
     >>> ds = MatchedPairs(ScanNet1500(root), SIFTMatcher(), max_matches=4096)
     >>> res = evaluate(build("magsac"), ds)
@@ -20,16 +30,30 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
+import os
+import re
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
 from torch.utils.data import Dataset
+from tqdm import tqdm
 
 __all__ = ["IMAGE_KEYS", "MatchedPairs"]
 
 IMAGE_KEYS = ("image0", "image1", "mask0", "mask1", "depth0", "depth1")
 """Item keys that :class:`MatchedPairs` drops unless ``keep_images``."""
+
+MATCH_KEYS = ("x0", "x1", "tau", "mask", "num_matches", "match_time_s")
+"""Item keys :class:`MatchedPairs` adds (and stores in its caches)."""
+
+log = logging.getLogger(__name__)
+
+_ADDRESS = re.compile(r"0x[0-9a-fA-F]{6,}")
 
 
 def _valid_hw(item: dict[str, Any], view: int) -> tuple[float, float]:
@@ -58,11 +82,14 @@ class MatchedPairs(Dataset):
         keep_images: keep the image (and mask / depth) tensors in the items.
         cache: keep the matched items in memory (several estimators on one instance match
             each pair once).
+        cache_dir: folder of the on-disk match cache (see the module docstring; ``~`` is
+            expanded); None: no disk cache.
 
     Each item holds the dataset item's keys (minus :data:`IMAGE_KEYS` unless
     ``keep_images``) plus ``x0``, ``x1``: (N, 2) float32 pixels of the dataset's images (the
     frame of ``K0``, ``K1``); ``tau``: (N, 4) float32; ``mask``: (N,) bool; ``num_matches``:
-    int, matches before truncation; ``match_time_s``: float seconds spent matching.
+    int, matches before truncation; ``match_time_s``: float seconds spent matching (on a
+    disk-cache hit: when the pair was matched).
     """
 
     def __init__(
@@ -73,6 +100,7 @@ class MatchedPairs(Dataset):
         border_px: float = 0.0,
         keep_images: bool = False,
         cache: bool = False,
+        cache_dir: str | Path | None = None,
     ) -> None:
         super().__init__()
         if int(max_matches) < 1:
@@ -88,6 +116,53 @@ class MatchedPairs(Dataset):
         self.keep_images = bool(keep_images)
         self.name = str(getattr(dataset, "name", type(dataset).__name__))
         self._cache: dict[int, dict[str, Any]] | None = {} if cache else None
+        self.cache_dir: Path | None = None
+        if cache_dir is not None:
+            if _ADDRESS.search(repr(matcher)):
+                log.warning("match cache off: repr(%s) holds a memory address, so it cannot "
+                            "key the cache", type(matcher).__name__)
+            else:
+                self.cache_dir = Path(cache_dir).expanduser() / self.cache_key
+
+    @property
+    def cache_key(self) -> str:
+        """16 hex digits hashing what determines the matches (see the module docstring)."""
+        weights = getattr(self.matcher, "weights", None)
+        stamp = None
+        if weights is not None and Path(str(weights)).is_file():
+            st = Path(str(weights)).stat()
+            stamp = [st.st_size, st.st_mtime_ns]
+        size = getattr(self.dataset, "image_size", None)
+        spec = {"matcher": repr(self.matcher), "weights": [str(weights), stamp],
+                "dataset": type(self.dataset).__name__,
+                "image_size": None if size is None else str(size),
+                "max_matches": self.max_matches, "border_px": self.border_px}
+        return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+    def _cache_path(self, pair_id: str) -> Path:
+        assert self.cache_dir is not None
+        safe = re.sub(r"[^A-Za-z0-9._-]+", "_", pair_id)[:80]
+        digest = hashlib.sha1(pair_id.encode()).hexdigest()[:8]
+        return self.cache_dir / f"{safe}-{digest}.pt"
+
+    def _load(self, path: Path) -> dict[str, Any] | None:
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            return None
+        except Exception as err:  # a truncated or foreign file: rematch and overwrite it
+            log.warning("ignoring unreadable match cache file %s (%s)", path, err)
+            return None
+        if not isinstance(data, dict) or set(data) != set(MATCH_KEYS):
+            log.warning("ignoring match cache file %s with unexpected keys", path)
+            return None
+        return data
+
+    def _store(self, path: Path, fields: dict[str, Any]) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        torch.save(fields, tmp)
+        os.replace(tmp, path)  # atomic: a reader never sees half a file
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -106,6 +181,18 @@ class MatchedPairs(Dataset):
         if self._cache is not None and index in self._cache:
             return dict(self._cache[index])
         item = self.dataset[index]
+        path = None
+        if self.cache_dir is not None:
+            path = self._cache_path(str(item.get("pair_id", index)))
+            fields = self._load(path)
+            if fields is not None:
+                return self._finish(index, item, fields)
+        fields = self._match(item)
+        if path is not None:
+            self._store(path, fields)
+        return self._finish(index, item, fields)
+
+    def _match(self, item: dict[str, Any]) -> dict[str, Any]:
         start = time.perf_counter()
         matches = self.matcher(item["image0"], item["image1"], item.get("mask0"),
                                item.get("mask1"))
@@ -118,20 +205,38 @@ class MatchedPairs(Dataset):
             matches = matches.select(self._border_keep(item, matches))
         padded = matches.padded(self.max_matches)
         elapsed = time.perf_counter() - start
-        out = {k: v for k, v in item.items() if self.keep_images or k not in IMAGE_KEYS}
-        out.update({
-            "x0": padded["x0"][0],
-            "x1": padded["x1"][0],
-            "tau": padded["tau"][0],
-            "mask": padded["mask"][0],
+        return {
+            "x0": padded["x0"][0].contiguous(),
+            "x1": padded["x1"][0].contiguous(),
+            "tau": padded["tau"][0].contiguous(),
+            "mask": padded["mask"][0].contiguous(),
             "num_matches": int(padded["num_matches"][0]),
             "match_time_s": float(elapsed),
-        })
+        }
+
+    def _finish(self, index: int, item: dict[str, Any], fields: dict[str, Any]) -> dict[str, Any]:
+        out = {k: v for k, v in item.items() if self.keep_images or k not in IMAGE_KEYS}
+        out.update(fields)
         if self._cache is not None:
             self._cache[index] = out
             return dict(out)
         return out
 
+    def prepare(self, max_pairs: int | None = None, progress: bool = True) -> None:
+        """Match the first ``max_pairs`` pairs now (None: all), with a progress bar.
+
+        Pairs already in a cache are only loaded. Without any cache the in-memory one is
+        turned on, so later ``__getitem__`` calls do not rematch.
+        """
+        if self._cache is None and self.cache_dir is None:
+            self._cache = {}
+        n = len(self) if max_pairs is None else min(int(max_pairs), len(self))
+        name = getattr(self.matcher, "name", type(self.matcher).__name__)
+        for i in tqdm(range(n), desc=f"matching {self.name} ({name})", unit="pair",
+                      disable=not progress):
+            self[i]
+
     def __repr__(self) -> str:
         return (f"MatchedPairs({self.dataset!r}, matcher={self.matcher!r}, "
-                f"max_matches={self.max_matches}, border_px={self.border_px})")
+                f"max_matches={self.max_matches}, border_px={self.border_px}, "
+                f"cache_dir={None if self.cache_dir is None else str(self.cache_dir)!r})")
