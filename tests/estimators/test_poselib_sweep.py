@@ -1,0 +1,65 @@
+"""scripts/sweep_threshold.py: validation stream only, benchmark settings, table and JSON."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from twoview.data import SPLITS
+
+REPO = Path(__file__).resolve().parents[2]
+SCRIPT = REPO / "scripts" / "sweep_threshold.py"
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("sweep_threshold", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+
+
+def test_preset_takes_the_benchmark_settings_but_not_its_pairs() -> None:
+    mod = _module()
+    over = mod.preset_overrides("synthetic_hard")
+    hard = SPLITS["synthetic_hard"]
+    assert over == {"outlier_ratio": hard.outlier_ratio, "outlier_weights": hard.outlier_weights}
+    pairs = mod.validation_pairs("val", "synthetic_hard", 3, 0)
+    assert [p["pair_id"] for p in pairs] == [f"synthetic_val/{i:06d}" for i in range(3)]
+    assert all(0.5 <= p["outlier_ratio"] <= 0.8 for p in pairs)
+
+
+@pytest.mark.parametrize("split", ["synthetic_hard", "easy", "extreme"])
+def test_test_splits_are_refused(split: str, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        _module().main(["--estimator", "magsac_px", "--values", "1", "--split", split])
+    assert exc.value.code == 2 and "test) split" in capsys.readouterr().err
+
+
+def test_choose_prefers_auc5_then_auc10_then_the_smaller_value() -> None:
+    choose = _module().choose
+    rows = [{"value": 1.0, "auc@5": 50.0, "auc@10": 60.0},
+            {"value": 2.0, "auc@5": 55.0, "auc@10": 58.0},
+            {"value": 3.0, "auc@5": 55.0, "auc@10": 58.0}]
+    assert choose(rows) == 2.0
+    rows[0]["auc@5"] = 55.0
+    assert choose(rows) == 1.0
+
+
+def test_sweep_prints_a_table_and_writes_json(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "sweep.json"
+    assert _module().main(["--estimator", "magsac_px", "--values", "0.5,2", "--num-pairs", "4",
+                           "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert "threshold_px=0.5" in stdout and "threshold_px=2" in stdout
+    record = json.loads(out.read_text())
+    assert record["split"] == "val" and record["preset"] == "synthetic_hard"
+    assert record["num_pairs"] == 4 and [r["value"] for r in record["rows"]] == [0.5, 2.0]
+    assert record["chosen"] in (0.5, 2.0) and f"= {record['chosen']:g}" in stdout
+    assert record["command"].startswith("python scripts/sweep_threshold.py --estimator")
+    assert all(0 <= r["auc@5"] <= r["auc@10"] <= r["auc@20"] <= 100 for r in record["rows"])
