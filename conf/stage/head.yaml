@@ -6,6 +6,9 @@ defaults:
 module:
   freeze_matcher: true
   lr: 1.0e-4
+# the head reads the LoFTR matcher's tau (LoFTRMatcher.tau_schema; tests keep them equal)
+model:
+  tau_schema: [loftr.coarse_conf, loftr.coarse_desc_l2, loftr.coarse_desc_cos, loftr.fine_std]
 optimized_metric: val/auc@5
 final_eval:
   enabled: false

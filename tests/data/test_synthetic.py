@@ -14,7 +14,7 @@ from twoview.data import SPLITS, SyntheticConfig, SyntheticTwoView, collate_pair
 SMALL = {"num_matches": (128, 256)}
 ITEM_KEYS = {
     "x0", "x1", "tau", "mask", "is_inlier", "outlier_type", "K0", "K1", "T_0to1", "F_gt", "E_gt",
-    "x0_gt", "x1_gt", "noise_px", "outlier_ratio", "pair_id", "image_size",
+    "x0_gt", "x1_gt", "noise_px", "outlier_ratio", "pair_id", "image_size", "tau_schema",
 }  # fmt: skip
 
 

@@ -5,10 +5,18 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from twoview import demo
+from twoview.estimators import ESTIMATORS
+from twoview.models.matchers.pretrained import INSTALL, WEIGHTS, weights_dir
+
+try:
+    HAVE_WEIGHTS = all((weights_dir() / name).is_file() for name in WEIGHTS)
+except FileNotFoundError:
+    HAVE_WEIGHTS = False
 
 # x1^T F x0 = v1 - v0 for a rectified pair (same fy and cy in both views)
 F_RECTIFIED = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]) / np.sqrt(2)
@@ -22,8 +30,10 @@ def test_demo_motorcycle(tmp_path: Path, estimator: str, capsys: pytest.CaptureF
     assert "err_R" in stdout and "F (unit Frobenius norm)" in stdout
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     res = json.loads(out.read_text())
-    assert set(res) == {"estimator", "n_matches", "err_R", "err_t", "F", "R", "t"}
-    assert res["estimator"] == estimator and res["n_matches"] > 500
+    assert set(res) == {"matcher", "estimator", "n_matches", "n_inliers", "err_R", "err_t", "F",
+                        "R", "t"}
+    assert res["estimator"] == estimator and res["matcher"] == "sift"
+    assert res["n_matches"] > 500 and 0 < res["n_inliers"] <= res["n_matches"]
     assert res["err_R"] < 1.0 and res["err_t"] < 3.0
     R, t, F = (np.asarray(res[k]) for k in ("R", "t", "F"))
     assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
@@ -45,7 +55,44 @@ def test_demo_motorcycle(tmp_path: Path, estimator: str, capsys: pytest.CaptureF
 def test_demo_rejects_bad_arguments() -> None:
     with pytest.raises(SystemExit, match="unknown estimator"):
         demo.main(["--estimator", "nope"])
+    with pytest.raises(SystemExit, match="unknown estimator"):
+        demo.main(["--estimator", "learned"])  # needs a checkpoint
+    with pytest.raises(SystemExit, match="unknown matcher"):
+        demo.main(["--matcher", "superpoint"])
     with pytest.raises(SystemExit, match="--K0"):
-        demo.main(["a.png", "b.png"])
+        demo.main(["--image0", "a.png", "--image1", "b.png"])
+    with pytest.raises(SystemExit, match="--image1"):
+        demo.main(["--image0", "a.png", "--K0", "1,1,0,0"])
+    with pytest.raises(SystemExit, match="cannot read image"):
+        demo.main(["--image0", "a.png", "--image1", "b.png", "--K0", "1,1,0,0"])
     with pytest.raises(ValueError, match="fx,fy,cx,cy"):
         demo.parse_intrinsics("1,2,3")
+
+
+def test_estimator_names_come_from_the_registry(monkeypatch: pytest.MonkeyPatch) -> None:
+    names = demo.estimator_names()
+    assert {"ransac", "magsac_px", "ihls"} <= set(names) and "learned" not in names
+    monkeypatch.setitem(ESTIMATORS, "demo_probe", ESTIMATORS["ransac"])
+    assert "demo_probe" in demo.estimator_names()
+
+
+@pytest.mark.skipif(not HAVE_WEIGHTS, reason=f"LightGlue weights missing: {INSTALL}")
+def test_demo_lightglue_on_given_images(tmp_path: Path) -> None:
+    """--image0/--image1 with --K0/--K1: a small copy of the Motorcycle pair, ALIKED + LG."""
+    left, right, K0, K1 = demo.motorcycle_pair(colour=True)
+    paths = []
+    for name, im in (("l.png", left), ("r.png", right)):
+        small = cv2.resize(im, (370, 250), interpolation=cv2.INTER_AREA)
+        paths.append(tmp_path / name)
+        cv2.imwrite(str(paths[-1]), cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+    intr = [f"{K[0, 0] / 2},{K[1, 1] / 2},{(K[0, 2] + 0.5) / 2 - 0.5},{(K[1, 2] + 0.5) / 2 - 0.5}"
+            for K in (K0, K1)]
+    png, out = tmp_path / "m.png", tmp_path / "result.json"
+    assert demo.main(["--matcher", "aliked_lightglue", "--estimator", "magsac_px",
+                      "--max-keypoints", "512", "--image0", str(paths[0]), "--image1",
+                      str(paths[1]), "--K0", intr[0], "--K1", intr[1], "--rectified",
+                      "--png", str(png), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["matcher"] == "aliked_lightglue" and res["n_matches"] > 200
+    assert res["err_R"] < 1.0 and res["err_t"] < 3.0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -23,6 +23,8 @@ HEAD = {
     "g_init": {"_target_": "twoview.models.WeightNet", "in_channels": 8, "widths": [16, 16]},
     "g_ref": {"_target_": "twoview.models.WeightNet", "in_channels": 10, "widths": [16, 16]},
     "solver": {"_target_": "twoview.models.IHLSSolver", "max_iters": 20, "tol": 1e-6},
+    "tau_schema": ["loftr.coarse_conf", "loftr.coarse_desc_l2", "loftr.coarse_desc_cos",
+                   "loftr.fine_std"],  # the head reads LoFTR's tau
 }
 TWG = {"_target_": "twoview.losses.TwoViewLoss"}
 

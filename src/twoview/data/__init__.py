@@ -14,7 +14,7 @@ from twoview.data.synthetic import (
     generate_pair,
     resolve_split,
 )
-from twoview.data.synthetic_outliers import OUTLIER_TYPE_NAMES
+from twoview.data.synthetic_outliers import OUTLIER_TYPE_NAMES, SYNTHETIC_TAU_SCHEMA
 
 __all__ = [
     "OUTLIER_TYPE_NAMES",
@@ -24,6 +24,7 @@ __all__ = [
     "RenderedTwoView",
     "SPLITS",
     "SPLIT_CODES",
+    "SYNTHETIC_TAU_SCHEMA",
     "ScanNet1500",
     "ScanNetDataset",
     "SyntheticConfig",

@@ -62,7 +62,8 @@ class MatchedPairs(Dataset):
     Each item holds the dataset item's keys (minus :data:`IMAGE_KEYS` unless
     ``keep_images``) plus ``x0``, ``x1``: (N, 2) float32 pixels of the dataset's images (the
     frame of ``K0``, ``K1``); ``tau``: (N, 4) float32; ``mask``: (N,) bool; ``num_matches``:
-    int, matches before truncation; ``match_time_s``: float seconds spent matching.
+    int, matches before truncation; ``match_time_s``: float seconds spent matching;
+    ``tau_schema``: the tuple of tau channel names, when the matches name them.
     """
 
     def __init__(
@@ -127,6 +128,8 @@ class MatchedPairs(Dataset):
             "num_matches": int(padded["num_matches"][0]),
             "match_time_s": float(elapsed),
         })
+        if getattr(matches, "tau_schema", None) is not None:
+            out["tau_schema"] = tuple(matches.tau_schema)
         if self._cache is not None:
             self._cache[index] = out
             return dict(out)

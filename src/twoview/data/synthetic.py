@@ -34,6 +34,7 @@ from twoview.data.synthetic_outliers import (
     OUTLIER_OBJECT,
     OUTLIER_REPEATED,
     OUTLIER_UNIFORM,
+    SYNTHETIC_TAU_SCHEMA,
     epipolar_outliers,
     moving_object_matches,
     repeated_texture_outliers,
@@ -240,7 +241,8 @@ class SyntheticTwoView(Dataset):
         float32; ``F_gt``: (3, 3) float32, unit Frobenius norm; ``E_gt``: (3, 3) float32,
         ``[t/|t|]x R``; ``x0_gt``, ``x1_gt``: (V, 2) float32 noise-free; ``noise_px``,
         ``outlier_ratio``: float; ``pair_id``: str ``"synthetic_<split>/<index:06d>"``;
-        ``image_size``: (2,) int64 ``(H, W)``.
+        ``image_size``: (2,) int64 ``(H, W)``; ``tau_schema``: the tuple of tau channel
+        names :data:`~twoview.data.synthetic_outliers.SYNTHETIC_TAU_SCHEMA`.
     """
 
     def __init__(
@@ -302,6 +304,7 @@ class SyntheticTwoView(Dataset):
             "outlier_ratio": float(p["outlier_ratio"]),
             "pair_id": f"{self._prefix}/{index:06d}",
             "image_size": torch.tensor(p["image_size"], dtype=torch.int64),
+            "tau_schema": SYNTHETIC_TAU_SCHEMA,
         }
 
     def __repr__(self) -> str:

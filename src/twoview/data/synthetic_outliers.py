@@ -47,6 +47,10 @@ OUTLIER_TYPE_NAMES: dict[int, str] = {
     OUTLIER_OBJECT: "moving_object",
 }
 
+SYNTHETIC_TAU_SCHEMA = ("synthetic.conf", "synthetic.d_2", "synthetic.d_cos", "synthetic.std")
+"""Channel names of the synthetic side features (:func:`side_features`): the schema a head
+trained on synthetic pairs expects, and the one a head without a recorded schema assumes."""
+
 # Latent match quality per outlier code, in units of ``tau_separation`` (inlier = 1).
 # Structured outliers are real-looking matches, so they sit close to the inliers.
 _TAU_QUALITY = np.array([1.0, 0.0, 0.3, 0.55, 0.7])

@@ -68,8 +68,9 @@ class _SoftmaxVoteHead(nn.Module):
         super().__init__()
         self.head = head
 
-    def forward(self, x0, x1, tau, mask, K0=None, K1=None) -> dict[str, Any]:  # noqa: ANN001
-        out = dict(self.head(x0, x1, tau, mask, K0, K1))
+    def forward(self, x0, x1, tau, mask, K0=None, K1=None, *,  # noqa: ANN001
+                tau_schema: Any = None) -> dict[str, Any]:
+        out = dict(self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema))
         n = (mask != 0).sum(-1, keepdim=True).clamp_min(1)
         out["weights"] = [w * n.to(w.dtype) for w in out["weights"]]
         return out

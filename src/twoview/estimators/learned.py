@@ -128,7 +128,8 @@ class LearnedEstimator(Estimator):
 
     # ------------------------------------------------------------------ running
     def _run(
-        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor
+        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor,
+        tau_schema: Any = None,
     ) -> list[EstimatorResult]:
         """Batched forward + pose. Inputs (B, N, .) on any device; see estimate_batch."""
         dev, f64 = self.device, torch.float64
@@ -139,7 +140,7 @@ class LearnedEstimator(Estimator):
         self.head.eval()
         try:
             with torch.no_grad():
-                out = self.head(x0, x1, tau, mask, K0, K1)
+                out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema)
         finally:
             self.head.train(was_training)
         F = out["F"][-1].to(f64)
@@ -193,11 +194,16 @@ class LearnedEstimator(Estimator):
 
         Args:
             batch: ``collate_pairs`` output with ``x0``, ``x1`` (B, M, 2), ``tau`` (B, M, 4),
-                ``mask`` (B, M), ``K0``, ``K1`` (B, 3, 3).
+                ``mask`` (B, M), ``K0``, ``K1`` (B, 3, 3), and ``tau_schema`` (one per pair)
+                where the items name their tau channels.
 
         Returns:
             B results; pairs with fewer than 8 valid matches or a non-finite F fail. A
             ``LinAlgError`` in the batched solve falls back to per-pair calls.
+
+        Raises:
+            ValueError: the batch's ``tau_schema`` is not the head's (see
+                :mod:`twoview.models.tau_schema`).
         """
         start = time.perf_counter()
         x0 = torch.as_tensor(batch["x0"])
@@ -210,6 +216,7 @@ class LearnedEstimator(Estimator):
                 results = self._run(
                     x0, torch.as_tensor(batch["x1"]), torch.as_tensor(batch["tau"]), mask,
                     torch.as_tensor(batch["K0"]), torch.as_tensor(batch["K1"]),
+                    batch.get("tau_schema"),
                 )
             except (torch.linalg.LinAlgError, np.linalg.LinAlgError):
                 return super().estimate_batch(batch)

@@ -193,7 +193,7 @@ class EndToEndModule(PoseAUCLogging):
     # ------------------------------------------------------------------ steps
     def _head(self, batch: dict[str, Any], matches: dict[str, Tensor]) -> dict[str, Any]:
         return self.head(matches["x0"], matches["x1"], matches["tau"], matches["mask"],
-                         batch["K0"], batch["K1"])
+                         batch["K0"], batch["K1"], tau_schema=self.matcher.tau_schema)
 
     def _log_dict(self, stage: str, logs: dict[str, Tensor], size: int) -> None:
         for key, value in logs.items():

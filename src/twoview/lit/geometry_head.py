@@ -58,7 +58,7 @@ class GeometryHeadModule(PoseAUCLogging):
         self.test_auc = PoseAUC()
 
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
-        return self.head(*(batch[k] for k in MODEL_KEYS))
+        return self.head(*(batch[k] for k in MODEL_KEYS), tau_schema=batch.get("tau_schema"))
 
     def _shared_step(self, batch: dict[str, Any], stage: str) -> tuple[Tensor, dict[str, Any]]:
         out = self(batch)

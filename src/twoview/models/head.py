@@ -13,6 +13,7 @@ largest magnitude positive (the convention of :func:`twoview.geometry.weighted_e
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import torch
@@ -27,6 +28,7 @@ from twoview.geometry import (
 )
 from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
+from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
 __all__ = ["GeometryHead", "INIT_CHANNELS", "REF_CHANNELS"]
@@ -84,6 +86,9 @@ class GeometryHead(nn.Module):
             gamma_0-guided hypothesize-and-verify search and a weighted 8-point fit on its
             consensus set instead of the weighted 8-point fit on all matches (None, the
             paper's start).
+        tau_schema: the 4 channel names of the tau this head reads (see
+            :mod:`twoview.models.tau_schema`); None: the synthetic schema (also what a
+            checkpoint without it gets). ``forward`` refuses tau of another stated schema.
     """
 
     def __init__(
@@ -97,6 +102,7 @@ class GeometryHead(nn.Module):
         use_tau: bool = True,
         eval_iterations: int | None = None,
         init: GuidedHypothesisInit | None = None,
+        tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if getattr(g_init, "in_channels", INIT_CHANNELS) != INIT_CHANNELS:
@@ -122,6 +128,7 @@ class GeometryHead(nn.Module):
         self.use_tau = bool(use_tau)
         self.eval_iterations = None if eval_iterations is None else int(eval_iterations)
         self.init = init
+        self.tau_schema = resolve_tau_schema(tau_schema)
 
     @property
     def num_steps(self) -> int:
@@ -182,6 +189,8 @@ class GeometryHead(nn.Module):
         mask: Tensor,
         K0: Tensor | None = None,
         K1: Tensor | None = None,
+        *,
+        tau_schema: Any = None,
     ) -> dict[str, Any]:
         """Estimate the two-view geometry of a padded batch of matches.
 
@@ -192,6 +201,8 @@ class GeometryHead(nn.Module):
             mask: (B, N) bool, True at valid (non-padded) matches.
             K0: (B, 3, 3) intrinsics of view 0; required when ``mode == "essential"``.
             K1: (B, 3, 3) intrinsics of view 1; required when ``mode == "essential"``.
+            tau_schema: the channel names of ``tau`` (one tuple, or a list with one per
+                pair); None: not stated, not checked.
 
         Returns:
             dict with
@@ -205,8 +216,12 @@ class GeometryHead(nn.Module):
             ``"degenerate"``: (B, M) bool, solves flagged degenerate;
             ``"converged"``: (B,) bool, every solve converged and none was degenerate (True
             when M = 0).
+
+        Raises:
+            ValueError: malformed inputs, or a stated ``tau_schema`` that is not the head's.
         """
         self._check(x0, x1, tau, mask, K0, K1)
+        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         f64 = torch.float64
         m = mask != 0
         w = m.to(f64)
@@ -277,5 +292,6 @@ class GeometryHead(nn.Module):
         return (
             f"iterations={self.iterations}, eval_iterations={self.eval_iterations}, "
             f"mode={self.mode!r}, "
-            f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}"
+            f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}, "
+            f"tau_schema={self.tau_schema}"
         )

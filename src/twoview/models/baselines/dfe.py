@@ -13,6 +13,7 @@ initial estimate, so the default head returns 6 estimates F_0..F_5, the same
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -20,6 +21,7 @@ from torch import Tensor, nn
 
 from twoview.geometry import normalize_points, symmetric_epipolar_distance, weighted_eight_point
 from twoview.models.head import INIT_CHANNELS, REF_CHANNELS
+from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
 __all__ = ["DFEHead", "masked_softmax", "weightnet_logits"]
@@ -94,6 +96,8 @@ class DFEHead(nn.Module):
         iterations: number M >= 0 of re-weighting steps after F_0 (DFE: 5, so 6 estimates).
         residual_clamp: clamp (pixels) of the symmetric epipolar distance fed to g_ref.
         use_tau: feed the side features tau (zeros otherwise).
+        tau_schema: channel names of the tau read (None: synthetic); ``forward`` refuses
+            tau of another stated schema (:mod:`twoview.models.tau_schema`).
     """
 
     def __init__(
@@ -103,6 +107,7 @@ class DFEHead(nn.Module):
         iterations: int = 5,
         residual_clamp: float = 25.0,
         use_tau: bool = True,
+        tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if g_init.in_channels != INIT_CHANNELS:
@@ -119,6 +124,7 @@ class DFEHead(nn.Module):
         self.iterations = int(iterations)
         self.residual_clamp = float(residual_clamp)
         self.use_tau = bool(use_tau)
+        self.tau_schema = resolve_tau_schema(tau_schema)
 
     def forward(
         self,
@@ -128,6 +134,8 @@ class DFEHead(nn.Module):
         mask: Tensor,
         K0: Tensor | None = None,
         K1: Tensor | None = None,
+        *,
+        tau_schema: Any = None,
     ) -> dict[str, Any]:
         """Estimate F for a padded batch of matches.
 
@@ -138,6 +146,7 @@ class DFEHead(nn.Module):
             mask: (B, N) bool, True at valid matches.
             K0, K1: (B, 3, 3) intrinsics; unused (DFE is uncalibrated), accepted for the
                 contract.
+            tau_schema: the channel names of ``tau`` (None: not checked).
 
         Returns:
             dict with ``"F"``: list of M+1 (B, 3, 3) unit-Frobenius pixel F's (dtype of x0);
@@ -154,6 +163,7 @@ class DFEHead(nn.Module):
                                ("mask", mask, (b, n))):
             if tuple(t.shape) != shape:
                 raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         m = mask != 0
         zero = torch.zeros((), dtype=f64, device=x0.device)
         x0d = torch.where(m[..., None], x0.to(f64), zero)

@@ -45,6 +45,7 @@ from twoview.geometry.hypotheses import msac_cost
 from twoview.losses import TwoViewLoss
 from twoview.models.baselines.dfe import weightnet_logits
 from twoview.models.head import INIT_CHANNELS
+from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
 __all__ = ["ExpectedTwoViewLoss", "GradRansacHead", "gumbel_topk_khot", "msac_scores"]
@@ -111,6 +112,8 @@ class GradRansacHead(nn.Module):
         inlier_threshold_px: MSAC threshold on the Sampson distance, pixels.
         score_temperature: temperature of the softmax over MSAC scores (scores in [0, 1]).
         use_tau: feed the side features tau (zeros otherwise).
+        tau_schema: channel names of the tau read (None: synthetic); ``forward`` refuses
+            tau of another stated schema (:mod:`twoview.models.tau_schema`).
     """
 
     def __init__(
@@ -122,6 +125,7 @@ class GradRansacHead(nn.Module):
         inlier_threshold_px: float = 3.0,
         score_temperature: float = 0.05,
         use_tau: bool = True,
+        tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if scorer.in_channels != INIT_CHANNELS:
@@ -139,6 +143,7 @@ class GradRansacHead(nn.Module):
         self.inlier_threshold_px = float(inlier_threshold_px)
         self.score_temperature = float(score_temperature)
         self.use_tau = bool(use_tau)
+        self.tau_schema = resolve_tau_schema(tau_schema)
 
     def logits(self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor) -> Tensor:
         """Importance logits of the matches.
@@ -170,6 +175,8 @@ class GradRansacHead(nn.Module):
         mask: Tensor,
         K0: Tensor | None = None,
         K1: Tensor | None = None,
+        *,
+        tau_schema: Any = None,
     ) -> dict[str, Any]:
         """Sample, solve and score H hypotheses per pair.
 
@@ -179,6 +186,7 @@ class GradRansacHead(nn.Module):
             tau: (B, N, 4) side features.
             mask: (B, N) bool, True at valid matches.
             K0, K1: unused (uncalibrated 8-point), accepted for the contract.
+            tau_schema: the channel names of ``tau`` (None: not checked).
 
         Returns:
             dict with ``"F"``: list of H (B, 3, 3) unit-Frobenius pixel F's sorted by
@@ -197,6 +205,7 @@ class GradRansacHead(nn.Module):
                                ("mask", mask, (b, n))):
             if tuple(t.shape) != shape:
                 raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         f64 = torch.float64
         h, k = self.num_hypotheses, self.sample_size
         m = mask != 0

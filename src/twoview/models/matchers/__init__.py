@@ -5,6 +5,7 @@ object (``twoview.data.MatchedPairs``) and never import this package.
 """
 
 from twoview.models.matchers.base import TAU_CHANNELS, Matcher, Matches, pad_matches
+from twoview.models.matchers.lightglue import LightGlueMatcher
 from twoview.models.matchers.loftr import LoFTRMatcher
 from twoview.models.matchers.loftr_loss import LoFTRLoss
 from twoview.models.matchers.loftr_supervision import coarse_supervision, fine_supervision
@@ -12,6 +13,7 @@ from twoview.models.matchers.sift import SIFTMatcher
 
 __all__ = [
     "TAU_CHANNELS",
+    "LightGlueMatcher",
     "LoFTRLoss",
     "LoFTRMatcher",
     "Matcher",

@@ -42,6 +42,8 @@ class Matches:
         tau: (M, 4) float32 side features ``[conf, d_2, d_cos, std]`` (the matcher's
             docstring says what each channel holds).
         batch_size: number B of pairs (pairs may have no match).
+        tau_schema: the 4 channel names of ``tau`` (the matcher's ``tau_schema``; a head
+            refuses tau of another schema), or None when unnamed.
     """
 
     kpts0: Tensor
@@ -49,6 +51,7 @@ class Matches:
     batch_idx: Tensor
     tau: Tensor
     batch_size: int = 1
+    tau_schema: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         m = self.kpts0.shape[0]
@@ -60,6 +63,11 @@ class Matches:
                                  f"{tuple(getattr(self, key).shape)}")
         if m and (int(self.batch_idx.min()) < 0 or int(self.batch_idx.max()) >= self.batch_size):
             raise ValueError(f"Matches.batch_idx must lie in [0, {self.batch_size})")
+        if self.tau_schema is not None:
+            self.tau_schema = tuple(str(c) for c in self.tau_schema)
+            if len(self.tau_schema) != TAU_CHANNELS:
+                raise ValueError(f"Matches.tau_schema: expected {TAU_CHANNELS} channel names, "
+                                 f"got {self.tau_schema}")
 
     def __len__(self) -> int:
         return int(self.kpts0.shape[0])
@@ -72,13 +80,13 @@ class Matches:
         """The matches of pair ``b`` alone (``batch_size`` 1, ``batch_idx`` zeros)."""
         sel = self.batch_idx == int(b)
         return Matches(self.kpts0[sel], self.kpts1[sel], torch.zeros_like(self.batch_idx[sel]),
-                       self.tau[sel], batch_size=1)
+                       self.tau[sel], batch_size=1, tau_schema=self.tau_schema)
 
     def select(self, keep: Tensor) -> Matches:
         """The matches where the (M,) bool ``keep`` is True, order kept."""
         keep = torch.as_tensor(keep, dtype=torch.bool)
         return Matches(self.kpts0[keep], self.kpts1[keep], self.batch_idx[keep],
-                       self.tau[keep], batch_size=self.batch_size)
+                       self.tau[keep], batch_size=self.batch_size, tau_schema=self.tau_schema)
 
     def padded(self, max_matches: int | None = None) -> dict[str, Tensor]:
         """:func:`pad_matches` of these matches."""
@@ -87,7 +95,7 @@ class Matches:
     def to_dict(self) -> dict[str, Any]:
         """The plain-dict form (glue-factory style), tensors shared."""
         return {"kpts0": self.kpts0, "kpts1": self.kpts1, "batch_idx": self.batch_idx,
-                "tau": self.tau, "batch_size": self.batch_size}
+                "tau": self.tau, "batch_size": self.batch_size, "tau_schema": self.tau_schema}
 
 
 def pad_matches(matches: Matches, max_matches: int | None = None) -> dict[str, Tensor]:
@@ -187,11 +195,13 @@ def _as_mask_batch(mask: Any, image: Tensor, name: str) -> Tensor | None:
 class Matcher:
     """Base class of the matchers: input normalisation around :meth:`_match`.
 
-    Subclasses set ``name`` and implement :meth:`_match` on (B, 1, H, W) float32 images in
-    [0, 1] and optional (B, H, W) bool validity masks (keypoints only where True).
+    Subclasses set ``name`` and ``tau_schema`` (the names of their 4 tau channels) and
+    implement :meth:`_match` on (B, 1, H, W) float32 images in [0, 1] and optional (B, H, W)
+    bool validity masks (keypoints only where True).
     """
 
     name: str = "base"
+    tau_schema: tuple[str, ...] | None = None
 
     def __call__(
         self, image0: Any, image1: Any, mask0: Any = None, mask1: Any = None

@@ -13,6 +13,9 @@ Side features ``tau`` per match (the shared layout ``[conf, d_2, d_cos, std]``):
    ``std = sum_{x,y} sqrt(clamp(var, 1e-10))`` of the 5x5 fine heatmap, in normalised
    window units ([-1, 1] over the window): the value is read from there (NOTES).
 
+Schema (:attr:`LoFTRMatcher.tau_schema`): ``loftr.coarse_conf``, ``loftr.coarse_desc_l2``,
+``loftr.coarse_desc_cos``, ``loftr.fine_std``.
+
 The coarse descriptors and ``expec_f`` are captured with forward hooks on kornia's
 ``coarse_matching`` and ``fine_matching`` sub-modules, registered for one call only, so the
 kornia model runs unmodified and its state dict stays the official one.
@@ -130,6 +133,8 @@ class LoFTRMatcher(Matcher, nn.Module):
     """
 
     name = "loftr"
+    tau_schema = ("loftr.coarse_conf", "loftr.coarse_desc_l2", "loftr.coarse_desc_cos",
+                  "loftr.fine_std")
 
     def __init__(
         self,
@@ -389,6 +394,7 @@ class LoFTRMatcher(Matcher, nn.Module):
             batch_idx=raw["batch_idx"].to(cpu),
             tau=tau.to(cpu),
             batch_size=int(image0.shape[0]),
+            tau_schema=self.tau_schema,
         )
 
     def __repr__(self) -> str:

@@ -8,6 +8,9 @@ Side features ``tau`` per match (the shared 4-channel layout ``[conf, d_2, d_cos
    ``d_2**2 / 2``: kept as its own channel for the contract, where LoFTR's differs);
 3. keypoint scale, the geometric mean of the two OpenCV keypoint diameters, in pixels.
 
+Schema (:attr:`SIFTMatcher.tau_schema`): ``sift.one_minus_ratio``, ``sift.desc_l2``,
+``sift.desc_cos``, ``sift.scale_px``.
+
 Determinism: keypoints are sorted by (response descending, x, y, size, angle) before they
 are capped at ``max_keypoints``, so the order does not depend on OpenCV's threading, and
 the matches of a pair come in the order of their image-0 keypoint (NOTES: OpenCV's
@@ -74,6 +77,7 @@ class SIFTMatcher(Matcher):
     """
 
     name = "sift"
+    tau_schema = ("sift.one_minus_ratio", "sift.desc_l2", "sift.desc_cos", "sift.scale_px")
 
     def __init__(
         self,
@@ -207,4 +211,5 @@ class SIFTMatcher(Matcher):
             batch_idx=torch.from_numpy(np.concatenate(bidx)),
             tau=torch.as_tensor(np.concatenate(taus), dtype=f32),
             batch_size=int(image0.shape[0]),
+            tau_schema=self.tau_schema,
         )
