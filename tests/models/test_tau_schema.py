@@ -83,6 +83,8 @@ def test_learned_estimator_refuses_lightglue_tau(batch: dict) -> None:
 class _FakeMatcher:
     """Fixed matches named with the ALIKED + LightGlue schema."""
 
+    tau_schema = LIGHTGLUE
+
     def __call__(self, image0, image1, mask0=None, mask1=None) -> Matches:  # noqa: ANN001
         g = torch.Generator().manual_seed(0)
         k = torch.rand(32, 2, generator=g) * 60
@@ -98,6 +100,9 @@ def test_matched_pairs_carry_the_matcher_schema() -> None:
     assert item["tau_schema"] == LIGHTGLUE
     b = collate_pairs([item, item])
     assert b["tau_schema"] == [LIGHTGLUE, LIGHTGLUE]
+    unnamed = _FakeMatcher()
+    unnamed.tau_schema = None
+    assert "tau_schema" not in MatchedPairs(ds, unnamed, max_matches=40)[0]  # not stated
     m = _FakeMatcher()(None, None)
     assert m.select(m.tau[:, 0] > 0.5).tau_schema == LIGHTGLUE == m.pair(0).tau_schema
     with pytest.raises(ValueError, match="tau_schema"):

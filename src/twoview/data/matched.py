@@ -63,7 +63,7 @@ class MatchedPairs(Dataset):
     ``keep_images``) plus ``x0``, ``x1``: (N, 2) float32 pixels of the dataset's images (the
     frame of ``K0``, ``K1``); ``tau``: (N, 4) float32; ``mask``: (N,) bool; ``num_matches``:
     int, matches before truncation; ``match_time_s``: float seconds spent matching;
-    ``tau_schema``: the tuple of tau channel names, when the matches name them.
+    ``tau_schema``: the matcher's tuple of tau channel names, when it names them.
     """
 
     def __init__(
@@ -87,6 +87,8 @@ class MatchedPairs(Dataset):
         self.max_matches = int(max_matches)
         self.border_px = float(border_px)
         self.keep_images = bool(keep_images)
+        schema = getattr(matcher, "tau_schema", None)
+        self.tau_schema = None if schema is None else tuple(schema)
         self.name = str(getattr(dataset, "name", type(dataset).__name__))
         self._cache: dict[int, dict[str, Any]] | None = {} if cache else None
 
@@ -128,8 +130,8 @@ class MatchedPairs(Dataset):
             "num_matches": int(padded["num_matches"][0]),
             "match_time_s": float(elapsed),
         })
-        if getattr(matches, "tau_schema", None) is not None:
-            out["tau_schema"] = tuple(matches.tau_schema)
+        if self.tau_schema is not None:
+            out["tau_schema"] = self.tau_schema
         if self._cache is not None:
             self._cache[index] = out
             return dict(out)

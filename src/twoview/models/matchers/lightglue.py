@@ -162,10 +162,13 @@ class LightGlueMatcher(Matcher, nn.Module):
         self.max_keypoints = int(max_keypoints)
         self.detection_threshold = float(detection_threshold)
         self.image_size = None if image_size is None else int(image_size)
+        self.filter_threshold = float(filter_threshold)
+        self.depth_confidence = float(depth_confidence)
+        self.width_confidence = float(width_confidence)
         self.tau_schema = tau_schema(features)
         self.detector = _build_detector(features, self.max_keypoints, self.detection_threshold)
-        self.lightglue = _build_lightglue(features, float(filter_threshold),
-                                          float(depth_confidence), float(width_confidence))
+        self.lightglue = _build_lightglue(features, self.filter_threshold,
+                                          self.depth_confidence, self.width_confidence)
         self.eval()
 
     def __call__(self, image0: Any, image1: Any, mask0: Any = None, mask1: Any = None
@@ -260,4 +263,6 @@ class LightGlueMatcher(Matcher, nn.Module):
         return (f"{type(self).__name__}(features={self.features!r}, "
                 f"max_keypoints={self.max_keypoints}, "
                 f"detection_threshold={self.detection_threshold!r}, "
-                f"image_size={self.image_size!r})")
+                f"image_size={self.image_size!r}, filter_threshold={self.filter_threshold!r}, "
+                f"depth_confidence={self.depth_confidence!r}, "
+                f"width_confidence={self.width_confidence!r})")
