@@ -89,7 +89,8 @@ class MatchedPairs(Dataset):
     ``keep_images``) plus ``x0``, ``x1``: (N, 2) float32 pixels of the dataset's images (the
     frame of ``K0``, ``K1``); ``tau``: (N, 4) float32; ``mask``: (N,) bool; ``num_matches``:
     int, matches before truncation; ``match_time_s``: float seconds spent matching (on a
-    disk-cache hit: when the pair was matched).
+    disk-cache hit: when the pair was matched); ``tau_schema``: the matcher's tuple of tau
+    channel names, when it names them.
     """
 
     def __init__(
@@ -114,6 +115,8 @@ class MatchedPairs(Dataset):
         self.max_matches = int(max_matches)
         self.border_px = float(border_px)
         self.keep_images = bool(keep_images)
+        schema = getattr(matcher, "tau_schema", None)
+        self.tau_schema = None if schema is None else tuple(schema)
         self.name = str(getattr(dataset, "name", type(dataset).__name__))
         self._cache: dict[int, dict[str, Any]] | None = {} if cache else None
         self.cache_dir: Path | None = None
@@ -217,6 +220,8 @@ class MatchedPairs(Dataset):
     def _finish(self, index: int, item: dict[str, Any], fields: dict[str, Any]) -> dict[str, Any]:
         out = {k: v for k, v in item.items() if self.keep_images or k not in IMAGE_KEYS}
         out.update(fields)
+        if self.tau_schema is not None:
+            out["tau_schema"] = self.tau_schema
         if self._cache is not None:
             self._cache[index] = out
             return dict(out)
