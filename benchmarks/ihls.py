@@ -1,7 +1,9 @@
-"""IHLS benchmark: implicit vs unrolled backward, throughput vs MAGSAC++, machine limit.
+"""IHLS benchmark: implicit vs unrolled backward, dense vs structured Gram vs MAGSAC++.
 
-Prints three tables and writes JSON (default benchmarks/results/ihls.json). Not a test:
-run it on a quiet machine, e.g.
+The throughput table compares the op on a dense design matrix with the op on
+``EpipolarRows`` (the Kronecker-structured Gram, how the model and the estimators call it)
+and with MAGSAC++. Prints four tables and writes JSON (default benchmarks/results/ihls.json).
+Not a test: run it on a quiet machine, e.g.
 
     python benchmarks/ihls.py                 # the issue's sizes
     python benchmarks/ihls.py --quick         # small sizes, a smoke run
@@ -22,7 +24,7 @@ from memory import peak_bytes
 
 from twoview.data import SyntheticTwoView, collate_pairs
 from twoview.geometry import design_matrix, normalize_points, sampson_distance
-from twoview.ops import ihls, ihls_solve, ihls_solve_epipolar, robust_weights
+from twoview.ops import EpipolarRows, ihls, ihls_solve, robust_weights
 
 
 def timed(fn, repeats: int, device: torch.device) -> float:
@@ -146,43 +148,37 @@ def bench_throughput(args, device) -> list[dict]:
                                                                    ok_cv),
                  "pairs_at_other_minimum": ""})
 
-    # name: (eps schedule, accelerate); every solve uses max_iters=100, tol=1e-8 (the
-    # public default tol) on the relative KKT residual; the timing includes the Hartley
-    # normalisation and the design matrix
-    schedules = {"IHLS (batched, LSQ start)": ((args.eps,), False),
-                 "IHLS (batched, LSQ start, accelerate=True)": ((args.eps,), True),
-                 "IHLS (batched, LSQ start, accelerate='newton')": ((args.eps,), "newton"),
-                 "IHLS (batched, eps continuation)": ((1e-2, 1e-3, 1e-4, 1e-5, args.eps), False)}
-    for name, (schedule, accelerate) in schedules.items():
+    # name: (rows, eps schedule); every solve uses max_iters=100, tol=1e-8 (the public
+    # default tol) on the relative KKT residual; the timing includes the Hartley
+    # normalisation and the design matrix (dense) or nothing more (structured: the
+    # per-point tables are built inside the solve)
+    schedules = {"IHLS dense Gram (LSQ start)": ("dense", (args.eps,)),
+                 "IHLS structured Gram (LSQ start)": ("structured", (args.eps,)),
+                 "IHLS structured Gram (eps continuation)":
+                     ("structured", (1e-2, 1e-3, 1e-4, 1e-5, args.eps))}
+    for name, (kind, schedule) in schedules.items():
         result = {}
 
-        def solve(schedule=schedule, accelerate=accelerate, result=result):
-            A, T0, T1 = normalised_design(batch, device)
+        def solve(kind=kind, schedule=schedule, result=result):
+            design, T0, T1 = problem_rows(batch, device, kind)
             f, iters = None, 0
             for eps in schedule:
-                res = ihls_solve(A, 0.5, eps, f, max_iters=100, tol=1e-8,
-                                 accelerate=accelerate)
+                res = ihls_solve(design, 0.5, eps, f, max_iters=100, tol=1e-8)
                 f, iters = res.f, iters + res.iterations
             result.update(F=denormalise(f, T0, T1), res=res, iters=iters)
 
         rows.append(_solve_row(name, solve, result, batch, args, device, A_ref, ref))
-
-    # the Kronecker-structured fast path: same problem and stopping rule; the timing
-    # includes the Hartley normalisation and the per-point tables (built inside the solve)
-    for name, accelerate in (("IHLS epipolar fast path (LSQ start)", False),
-                             ("IHLS epipolar fast path (LSQ start, accelerate=True)", True)):
-        result = {}
-
-        def solve_fast(accelerate=accelerate, result=result):
-            mask = batch["mask"].to(device).double()
-            x0n, T0 = normalize_points(batch["x0"].to(device).double(), mask)
-            x1n, T1 = normalize_points(batch["x1"].to(device).double(), mask)
-            res = ihls_solve_epipolar(x0n, x1n, mask, 0.5, args.eps, max_iters=100, tol=1e-8,
-                                      accelerate=accelerate)
-            result.update(F=denormalise(res.f, T0, T1), res=res, iters=res.iterations)
-
-        rows.append(_solve_row(name, solve_fast, result, batch, args, device, A_ref, ref))
     return rows
+
+
+def problem_rows(batch: dict, device: torch.device, kind: str):
+    """The rows of the normalised problem, dense (B, N, 9) or EpipolarRows, and T0, T1."""
+    if kind == "dense":
+        return normalised_design(batch, device)
+    mask = batch["mask"].to(device).double()
+    x0n, T0 = normalize_points(batch["x0"].to(device).double(), mask)
+    x1n, T1 = normalize_points(batch["x1"].to(device).double(), mask)
+    return EpipolarRows(x0n, x1n, mask), T0, T1
 
 
 def _solve_row(name: str, solve, result: dict, batch: dict, args, device,
@@ -201,19 +197,14 @@ def _solve_row(name: str, solve, result: dict, batch: dict, args, device,
 
 def bench_machine_limit(args, device) -> dict:
     batch = synthetic_batch(args.batch, args.n, "synthetic_easy", seed=3)
-    A, _, _ = normalised_design(batch, device)
     iters = 50
-    per_iter = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0),
-                     args.repeats, device) / (iters + 1)  # + the least-squares start
-    # accelerate=True: each step also evaluates the Anderson candidate (same Gram form)
-    per_iter_acc = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0,
-                                            accelerate=True),
-                         args.repeats, device) / (iters + 1)
-    # accelerate="newton" with tol=0: pairs keep trying Newton steps once converged, so
-    # this is about the per-step cost of its Newton phase, not of a typical solve
-    per_iter_newton = timed(lambda: ihls_solve(A, 0.5, 1e-6, max_iters=iters, tol=0.0,
-                                               accelerate="newton"),
-                            args.repeats, device) / (iters + 1)
+    per_iter = {}
+    for kind in ("dense", "structured"):
+        rows, _, _ = problem_rows(batch, device, kind)
+        per_iter[kind] = timed(lambda rows=rows: ihls_solve(rows, 0.5, 1e-6, max_iters=iters,
+                                                            tol=0.0),
+                               args.repeats, device) / (iters + 1)  # + the LSQ start
+    A, _, _ = normalised_design(batch, device)
     p = torch.full((args.batch,), 0.5, dtype=torch.float64, device=device)
     eps = torch.full((args.batch,), 1e-6, dtype=torch.float64, device=device)
     f = torch.linalg.eigh(A.mT @ A)[1][..., 0]
@@ -223,25 +214,10 @@ def bench_machine_limit(args, device) -> dict:
         torch.linalg.eigh((A * weights[..., None]).mT @ A)
 
     floor_s = timed(floor, max(args.repeats, 20), device)
-    # the epipolar fast path on the same pairs (normalised points, unit weights): per step
-    # from the difference of 50 and 0 steps, so its fixed setup is left out
-    mask = batch["mask"].to(device).double()
-    x0n, _ = normalize_points(batch["x0"].to(device).double(), mask)
-    x1n, _ = normalize_points(batch["x1"].to(device).double(), mask)
-
-    def fast(k, accelerate=False):
-        return lambda: ihls_solve_epipolar(x0n, x1n, mask, 0.5, 1e-6, max_iters=k, tol=0.0,
-                                           accelerate=accelerate)
-
-    fast_setup = timed(fast(0), args.repeats, device)
-    fast_iter = (timed(fast(iters), args.repeats, device) - fast_setup) / iters
-    fast_iter_acc = (timed(fast(iters, True), args.repeats, device) - fast_setup) / iters
-    return {"ihls_ms_per_iter": 1e3 * per_iter, "ihls_accel_ms_per_iter": 1e3 * per_iter_acc,
-            "ihls_newton_ms_per_iter": 1e3 * per_iter_newton,
-            "gram_plus_eigh_ms": 1e3 * floor_s, "ratio": per_iter / floor_s,
-            "ratio_accel": per_iter_acc / floor_s, "ratio_newton": per_iter_newton / floor_s,
-            "fast_ms_per_iter": 1e3 * fast_iter, "fast_accel_ms_per_iter": 1e3 * fast_iter_acc,
-            "fast_setup_ms": 1e3 * fast_setup, "fast_ratio": fast_iter / floor_s}
+    return {"dense_ms_per_iter": 1e3 * per_iter["dense"],
+            "structured_ms_per_iter": 1e3 * per_iter["structured"],
+            "gram_plus_eigh_ms": 1e3 * floor_s, "ratio": per_iter["dense"] / floor_s,
+            "structured_ratio": per_iter["structured"] / floor_s}
 
 
 def print_table(title: str, rows: list[dict]) -> None:
@@ -286,53 +262,34 @@ def main() -> None:
                 throughput)
     by_name = {r["method"]: r for r in throughput}
     magsac = by_name["MAGSAC++ (cv2, per pair)"]
-    # goal key prefix -> throughput row compared with MAGSAC++ (speed, and accuracy where
-    # the key is in with_sampson)
-    versus_magsac = {"ihls": "IHLS (batched, LSQ start)",
-                     "ihls_accel": "IHLS (batched, LSQ start, accelerate=True)",
-                     "ihls_newton": "IHLS (batched, LSQ start, accelerate='newton')",
-                     "ihls_fast_accel": "IHLS epipolar fast path (LSQ start, accelerate=True)"}
-    with_sampson = ("ihls_accel", "ihls_newton", "ihls_fast_accel")
-    for key, method in versus_magsac.items():
-        row = by_name[method]
-        goals[f"{key}_speedup_vs_magsac"] = row["pairs_per_s"] / magsac["pairs_per_s"]
-        if key in with_sampson:
-            goals[f"{key}_sampson_over_magsac"] = (row["median_inlier_sampson_px"]
-                                                   / magsac["median_inlier_sampson_px"])
-    goals["ihls_newton_other_minimum"] = by_name[versus_magsac["ihls_newton"]][
-        "pairs_at_other_minimum"]
+    dense = by_name["IHLS dense Gram (LSQ start)"]
+    structured = by_name["IHLS structured Gram (LSQ start)"]
+    goals["ihls_speedup_vs_magsac"] = dense["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["structured_speedup_vs_magsac"] = structured["pairs_per_s"] / magsac["pairs_per_s"]
+    goals["structured_over_dense"] = structured["pairs_per_s"] / dense["pairs_per_s"]
+    goals["structured_sampson_over_magsac"] = (structured["median_inlier_sampson_px"]
+                                               / magsac["median_inlier_sampson_px"])
+    goals["structured_other_minimum"] = structured["pairs_at_other_minimum"]
 
     limit = bench_machine_limit(args, device)
     print_table(f"Machine limit: B={args.batch}, N={args.n}", [limit])
     goals["per_iter_over_gram_eigh"] = limit["ratio"]
-    goals["per_iter_accel_over_gram_eigh"] = limit["ratio_accel"]
-    goals["per_iter_newton_over_gram_eigh"] = limit["ratio_newton"]
-    goals["fast_per_iter_over_gram_eigh"] = limit["fast_ratio"]
+    goals["structured_per_iter_over_gram_eigh"] = limit["structured_ratio"]
 
     labels = {
         "implicit_memory_flat": "implicit peak K=max / K=min (goal <= 1.1)",
         "unrolled_over_implicit_memory": f"unrolled / implicit peak at K={mid} (goal >= 20)",
-        "ihls_speedup_vs_magsac": "IHLS (LSQ start) pairs/s / MAGSAC++ (goal >= 10)",
-        "ihls_accel_speedup_vs_magsac":
-            "IHLS (LSQ start, accelerate) pairs/s / MAGSAC++ (goal >= 10)",
-        "ihls_accel_sampson_over_magsac":
-            "IHLS (accelerate) / MAGSAC++ median inlier Sampson (goal <= 1.05)",
-        "ihls_newton_speedup_vs_magsac": "IHLS (LSQ start, newton) pairs/s / MAGSAC++ (goal >= 10)",
-        "ihls_newton_sampson_over_magsac":
-            "IHLS (newton) / MAGSAC++ median inlier Sampson (goal <= 1.05)",
-        "ihls_newton_other_minimum":
-            "IHLS (newton) pairs at another minimum than plain IHLS (goal 0)",
-        "ihls_fast_accel_speedup_vs_magsac":
-            "IHLS epipolar fast path (accelerate) pairs/s / MAGSAC++ (goal >= 10)",
-        "ihls_fast_accel_sampson_over_magsac":
-            "IHLS epipolar fast path (accelerate) / MAGSAC++ median inlier Sampson (goal <= 1.05)",
-        "per_iter_over_gram_eigh": "IHLS per iteration / (gram + eigh) (goal <= 2)",
-        "per_iter_accel_over_gram_eigh":
-            "IHLS accelerate per iteration / (gram + eigh) (goal <= 2)",
-        "per_iter_newton_over_gram_eigh":
-            "IHLS newton per iteration, tol=0 / (gram + eigh) (report)",
-        "fast_per_iter_over_gram_eigh":
-            "IHLS epipolar fast path per iteration / dense (gram + eigh) (report)",
+        "ihls_speedup_vs_magsac": "IHLS dense Gram pairs/s / MAGSAC++ (goal >= 10)",
+        "structured_speedup_vs_magsac":
+            "IHLS structured Gram pairs/s / MAGSAC++ (goal >= 10)",
+        "structured_over_dense": "IHLS structured / dense Gram pairs/s (keep it if > 1)",
+        "structured_sampson_over_magsac":
+            "IHLS structured / MAGSAC++ median inlier Sampson (goal <= 1.05)",
+        "structured_other_minimum":
+            "IHLS structured pairs at another minimum than dense IHLS (goal 0)",
+        "per_iter_over_gram_eigh": "IHLS dense per iteration / (gram + eigh) (goal <= 2)",
+        "structured_per_iter_over_gram_eigh":
+            "IHLS structured per iteration / dense (gram + eigh) (report)",
     }
     print_table("Goals", [{"metric": label, "value": goals[key]} for key, label in labels.items()])
     report = {"device": str(device), "torch": torch.__version__, "cv2": cv2.__version__,

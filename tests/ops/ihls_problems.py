@@ -93,9 +93,26 @@ def inlier_sampson(problem: dict[str, np.ndarray], f_normalised: np.ndarray) -> 
     return float(np.median(sampson(problem["x0"][inl], problem["x1"][inl], F)))
 
 
-# stopping rule of the "run to convergence" comparisons of the accelerated solves
+def objective(A: torch.Tensor, f: torch.Tensor, p: float, eps: float) -> torch.Tensor:
+    """sum_n ((A f)_n^2 + eps)^(p/2) per pair, (B,)."""
+    r = (A @ f.double()[..., None])[..., 0]
+    return ((r.square() + eps) ** (p / 2)).sum(-1)
+
+
+def epipolar_points(seed: int, batch: int, n: int, ratio: float, noise: float):
+    """Hartley-normalised (B, n, 2) float64 points x0, x1 of ``two_view_problem`` pairs."""
+    rng = np.random.default_rng(seed)
+    problems = [two_view_problem(rng, n, ratio, noise) for _ in range(batch)]
+    x0 = torch.from_numpy(np.stack([hartley(pr["x0"])[0] for pr in problems]))
+    x1 = torch.from_numpy(np.stack([hartley(pr["x1"])[0] for pr in problems]))
+    return x0, x1
+
+
+# stopping rule of the "run to convergence" comparisons (structured vs dense Gram)
 TIGHT = {"max_iters": 20000, "tol": 1e-13}
-# problems of the accelerated-solve tests
+# stopping rule of the gradient and degenerate-pair tests of test_ihls.py
+CONVERGED = {"max_iters": 5000, "tol": 1e-14}
+# problems of the structured-Gram comparisons
 CASES = [  # seed, batch, n, outlier ratio, noise, p, eps
     (0, 8, 200, 0.2, 1e-3, 0.5, 1e-6),
     (1, 6, 300, 0.3, 1e-2, 0.5, 1e-4),

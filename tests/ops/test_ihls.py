@@ -5,17 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from ihls_problems import batch_problem, inlier_sampson
+from ihls_problems import CONVERGED, batch_problem, inlier_sampson
 from torch.autograd.graph import saved_tensors_hooks
 
 from twoview.ops import IHLSResult, ihls, ihls_solve
 
-TIGHT = {"max_iters": 5000, "tol": 1e-14}
-
 
 def _converged_problem(p: float, eps: float = 1e-4, seed: int = 3, n: int = 20):
     A, problems = batch_problem(seed=seed, batch=2, n=n, outlier_ratio=0.2, noise=1e-2)
-    res = ihls_solve(A, p, eps, **TIGHT)
+    res = ihls_solve(A, p, eps, **CONVERGED)
     assert bool(res.converged.all()), "test problem must converge"
     return A, problems
 
@@ -95,7 +93,7 @@ class TestForward:
 
 def _make_fn(mode: str, weights: torch.Tensor, **kw):
     def fn(A, p, eps):
-        return (ihls(A, p, eps, backward=mode, **(TIGHT | kw)) * weights).sum()
+        return (ihls(A, p, eps, backward=mode, **(CONVERGED | kw)) * weights).sum()
     return fn
 
 
@@ -107,7 +105,7 @@ class TestGradients:
         p_t = torch.full((2,), p, dtype=torch.float64, requires_grad=True)
         eps = torch.tensor(1e-4, dtype=torch.float64, requires_grad=True)
         assert torch.autograd.gradcheck(
-            lambda A_, p_, e_: ihls(A_, p_, e_, **TIGHT), (A, p_t, eps),
+            lambda A_, p_, e_: ihls(A_, p_, e_, **CONVERGED), (A, p_t, eps),
             eps=1e-7, atol=1e-6, rtol=1e-4,
         )
 
@@ -212,7 +210,7 @@ class TestBadInput:
         gamma = torch.ones(2, 20, dtype=torch.float64)
         gamma[1, (5 if case == "few_rows" else 0):] = 0.0
         gamma.requires_grad_(True)
-        res = ihls_solve(A * gamma[..., None], 0.5, 1e-4, **TIGHT)
+        res = ihls_solve(A * gamma[..., None], 0.5, 1e-4, **CONVERGED)
         assert res.converged.tolist() == [True, False]
         assert res.degenerate.tolist() == [False, True]
         assert bool(torch.isfinite(res.f).all())
@@ -221,7 +219,7 @@ class TestBadInput:
         assert float(gamma.grad[1].abs().max()) == 0.0
         # the healthy pair is unaffected by its degenerate neighbour
         alone = A[:1].clone().requires_grad_(True)
-        ihls(alone, 0.5, 1e-4, **TIGHT).sum().backward()
-        torch.testing.assert_close(res.f[0], ihls(A[:1], 0.5, 1e-4, **TIGHT)[0])
+        ihls(alone, 0.5, 1e-4, **CONVERGED).sum().backward()
+        torch.testing.assert_close(res.f[0], ihls(A[:1], 0.5, 1e-4, **CONVERGED)[0])
         expected = (alone.grad[0] * A[0]).sum(-1)  # chain rule through the row scaling
         torch.testing.assert_close(gamma.grad[0], expected, rtol=1e-8, atol=1e-10)

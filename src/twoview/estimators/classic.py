@@ -26,7 +26,7 @@ from twoview.geometry import (
     sampson_distance,
     weighted_eight_point,
 )
-from twoview.ops import ihls_solve, robust_weights
+from twoview.ops import EpipolarRows, ihls_solve, robust_weights
 
 __all__ = ["IHLSEstimator", "LSQEstimator", "fundamental_to_pose"]
 
@@ -195,8 +195,9 @@ class IHLSEstimator(Estimator):
                 f = _unit(Fn0).flatten(-2)
         iterations = 0
         res = None
+        rows = EpipolarRows(x0n, x1n)  # the rows of A, Gamma from Kronecker factor tables
         for eps in self.stages():
-            res = ihls_solve(A, self.p, eps, f, max_iters=self.max_iters, tol=self.tol)
+            res = ihls_solve(rows, self.p, eps, f, max_iters=self.max_iters, tol=self.tol)
             f = res.f
             iterations += int(res.iterations[0])
         assert res is not None and f is not None

@@ -19,7 +19,6 @@ import torch
 from torch import Tensor, nn
 
 from twoview.geometry import (
-    design_matrix,
     normalize_points,
     project_rank2,
     symmetric_epipolar_distance,
@@ -28,6 +27,7 @@ from twoview.geometry import (
 from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
 from twoview.models.weightnet import WeightNet
+from twoview.ops import EpipolarRows
 
 __all__ = ["GeometryHead", "INIT_CHANNELS", "REF_CHANNELS"]
 
@@ -60,7 +60,8 @@ class GeometryHead(nn.Module):
     Step 0: gamma_0 = g_init(c0, c1, tau) and F_0 = weighted 8-point with gamma_0.
     Step m = 1..M: r = symmetric epipolar distance of the matches under F_{m-1} (pixels),
     gamma_m = g_ref(c0, c1, tau, min(r, clamp) / clamp, gamma_{m-1}) (shared weights across
-    steps), A = design_matrix(c0, c1) * gamma_m (zero rows at padding), f = IHLS(A) started
+    steps), A = the epipolar rows gamma_m kron(c1h, c0h) (zero at padding, passed to the solver
+    as ``EpipolarRows``), f = IHLS(A) started
     from the gamma-weighted least-squares solution (or from F_{m-1} if ``solver.warm_start``),
     F_m = de-normalise(project_rank2(f)). Gradients flow into both nets through the IHLS
     backward, the 8-point solve and the residual input of g_ref.
@@ -229,7 +230,6 @@ class GeometryHead(nn.Module):
         else:
             Fc, _ = self.init(c0, c1, T0, T1, x0d, x1d, gamma, m)
         frames, weights = [Fc], [gamma]
-        rows = design_matrix(c0, c1)  # (B, N, 9)
         its, kkts, degs, convs = [], [], [], []
         for _ in range(self.num_steps):
             F_prev = self._to_pixels(Fc, T0, T1)
@@ -239,7 +239,7 @@ class GeometryHead(nn.Module):
             feats = torch.cat([base, r[..., None], gamma[..., None]], dim=-1)
             gamma = self.g_ref(feats, m).to(f64) * w
             f0 = Fc.detach().flatten(-2) if self.solver.warm_start else None
-            res = self.solver(rows * gamma[..., None], f0)
+            res = self.solver(EpipolarRows(c0, c1, gamma), f0)
             Fc = _unit_frobenius(project_rank2(res.f.to(f64).unflatten(-1, (3, 3))))
             frames.append(Fc)
             weights.append(gamma)

@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from twoview.ops import IHLSResult, ihls_solve
+from twoview.ops import Backward, EpipolarRows, IHLSResult, ihls_solve
 
 __all__ = ["IHLSSolver"]
 
@@ -54,11 +54,11 @@ class IHLSSolver(nn.Module):
             raise ValueError(f"max_iters: must be >= 0, got {max_iters}")
         if tol < 0:
             raise ValueError(f"tol: must be >= 0, got {tol}")
-        if backward not in ("implicit", "unrolled"):
+        if backward not in tuple(Backward):
             raise ValueError(f"backward: must be 'implicit' or 'unrolled', got {backward!r}")
         self.max_iters = int(max_iters)
         self.tol = float(tol)
-        self.backward = backward
+        self.backward = Backward(backward).value
         self.learn_p = bool(learn_p)
         self.learn_eps = bool(learn_eps)
         self.warm_start = bool(warm_start)
@@ -88,12 +88,13 @@ class IHLSSolver(nn.Module):
             return torch.exp(self.log_eps)
         return self._eps_fixed
 
-    def forward(self, A: Tensor, f0: Tensor | None = None) -> IHLSResult:
+    def forward(self, A: Tensor | EpipolarRows, f0: Tensor | None = None) -> IHLSResult:
         """Solve the robust homogeneous least-squares problems.
 
         Args:
             A: (B, N, d) design matrix with rows already scaled by the weights gamma; all-zero
-                rows are padding.
+                rows are padding. Or :class:`~twoview.ops.EpipolarRows` (x0, x1 (B, N, 2),
+                gamma (B, N)), whose Gamma the solver builds from Kronecker factor tables.
             f0: optional (B, d) starting point (not differentiated); gamma-weighted least
                 squares when None.
 
@@ -101,14 +102,14 @@ class IHLSSolver(nn.Module):
             :class:`~twoview.ops.IHLSResult` with f (B, d) unit norm in the dtype of ``A``,
             iterations (B,), converged (B,), kkt_residual (B,), degenerate (B,).
         """
-        if not isinstance(A, Tensor) or A.ndim != 3:
+        if not isinstance(A, EpipolarRows) and (not isinstance(A, Tensor) or A.ndim != 3):
             shape = tuple(A.shape) if isinstance(A, Tensor) else type(A).__name__
             raise ValueError(f"A: expected shape (B, N, d), got {shape}")
         if f0 is not None:
             f0 = f0.detach()
         return ihls_solve(
             A, self.p, self.eps, f0,
-            max_iters=self.max_iters, tol=self.tol, backward=self.backward,  # type: ignore[arg-type]
+            max_iters=self.max_iters, tol=self.tol, backward=self.backward,
         )  # fmt: skip
 
     def extra_repr(self) -> str:

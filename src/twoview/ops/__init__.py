@@ -1,6 +1,7 @@
-"""Pure tensor operators: the implicit IHLS solver and its epipolar fast path."""
+"""Pure tensor operators: the IHLS solver, dense or on Kronecker-structured epipolar rows."""
 
-from twoview.ops._ihls_epipolar import ihls_solve_epipolar
-from twoview.ops.ihls import IHLSResult, ihls, ihls_solve, robust_weights
+from twoview.ops._ihls_robust import robust_weights
+from twoview.ops._ihls_rows import EpipolarRows
+from twoview.ops.ihls import Backward, IHLSResult, ihls, ihls_solve
 
-__all__ = ["IHLSResult", "ihls", "ihls_solve", "ihls_solve_epipolar", "robust_weights"]
+__all__ = ["Backward", "EpipolarRows", "IHLSResult", "ihls", "ihls_solve", "robust_weights"]

@@ -1,5 +1,7 @@
 """Implicit-function-theorem backward of IHLS (see :mod:`twoview.ops.ihls`).
 
+The formulas (w~, phi') are those of :mod:`twoview.ops._ihls_robust`.
+
 With the scaled weights w~(r) = (1 + r^2/eps)^((p-2)/2) the stationarity condition is
 
     g(f, theta) = (I - f f^T) h(f, theta) = 0,   h = A^T (w~(A f) * A f).
@@ -15,6 +17,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from twoview.ops._ihls_robust import project_tangent, robust_weights, weight_and_slope
+
 # Relative damping of the tangent solve, and the condition number above which the
 # damped solve is replaced by a pseudo-inverse (minimum-norm least squares).
 _DAMPING = 1e-12
@@ -22,40 +26,21 @@ _MAX_COND = 1e10
 _PINV_RTOL = 1e-10
 
 
-def robust_weights(residual: Tensor, p: Tensor, eps: Tensor) -> Tensor:
-    """IRLS weights ((r^2 + eps) / eps)^((p-2)/2), scaled into (0, 1].
-
-    Dividing by eps^((p-2)/2) changes no minimiser and keeps Gamma well scaled;
-    exp(log1p(.)) is both faster than pow with a tensor exponent and exact for small r.
-
-    Args:
-        residual: (B, N) residuals r = A f.
-        p, eps: (B,) parameters.
-
-    Returns:
-        (B, N) weights.
-    """
-    return torch.exp(torch.log1p(residual.square() / eps[:, None]) * ((p[:, None] - 2.0) * 0.5))
-
-
 def stationarity(A: Tensor, p: Tensor, eps: Tensor, f: Tensor) -> Tensor:
-    """KKT residual g = (I - f f^T) A^T (w~(A f) * A f), shape (B, d).
+    """KKT residual g = (I - f f^T) A^T (w~(A f) * A f) = (I - f f^T) Gamma(f) f, (B, d).
 
     Args:
         A: (B, N, d). p, eps: (B,). f: (B, d) unit vectors.
     """
     residual = torch.einsum("bnd,bd->bn", A, f)
     h = torch.einsum("bnd,bn->bd", A, robust_weights(residual, p, eps) * residual)
-    return h - (h * f).sum(-1, keepdim=True) * f
+    return project_tangent(h, f)
 
 
 def tangent_hessian(A: Tensor, p: Tensor, eps: Tensor, f: Tensor) -> Tensor:
     """J = P (H - lambda I) P, the Jacobian of g in f on the tangent space, (B, d, d)."""
     residual = torch.einsum("bnd,bd->bn", A, f)
-    s = residual.square() / eps[:, None]
-    exponent = (p[:, None] - 4.0) * 0.5
-    dphi = (1.0 + s).pow(exponent) * (1.0 + (p[:, None] - 1.0) * s)
-    weights = (1.0 + s).pow(exponent + 1.0)
+    weights, dphi = weight_and_slope(residual, p, eps)
     hess = (A * dphi[..., None]).mT @ A
     lam = (torch.einsum("bnd,bn->bd", A, weights * residual) * f).sum(-1)
     eye = torch.eye(f.shape[-1], dtype=f.dtype, device=f.device)
@@ -105,7 +90,7 @@ def implicit_vjp(
         (grad_A (B, N, d) | None, grad_p (B,) | None, grad_eps (B,) | None).
     """
     f = f_star.detach()
-    rhs = grad_f - (grad_f * f).sum(-1, keepdim=True) * f
+    rhs = project_tangent(grad_f, f)
     jac = tangent_hessian(A, p, eps, f)
     v, _ = solve_tangent(jac, f, rhs)
     bad = degenerate | ~torch.isfinite(v).all(-1)
@@ -117,3 +102,35 @@ def implicit_vjp(
         wanted = [x for x, flag in zip(leaves, need) if flag]
         grads = iter(torch.autograd.grad(g, wanted, grad_outputs=-v, allow_unused=True))
     return tuple(next(grads) if flag else None for flag in need)
+
+
+class ImplicitIHLS(torch.autograd.Function):
+    """Attaches the implicit-function-theorem gradient to a converged solution.
+
+    ``ImplicitIHLS.apply(A, p, eps, f_star, degenerate)``: forward is the identity on the
+    (already computed) float64 solution (B, d); only A (B, N, d), p, eps (B,) and f* are
+    saved, so memory does not depend on the number of forward iterations.
+    """
+
+    @staticmethod
+    def forward(ctx, A: Tensor, p: Tensor, eps: Tensor, f_star: Tensor,
+                degenerate: Tensor) -> Tensor:
+        ctx.save_for_backward(A, p, eps, f_star, degenerate)
+        ctx.input_dtypes = (A.dtype, p.dtype, eps.dtype)
+        return f_star.clone()
+
+    @staticmethod
+    def backward(ctx, grad_f: Tensor):
+        A, p, eps, f_star, degenerate = ctx.saved_tensors
+        grad_A, grad_p, grad_eps = implicit_vjp(
+            A.double(), p.double(), eps.double(), f_star, grad_f.double(), degenerate,
+            need=ctx.needs_input_grad[:3],
+        )
+        a_dtype, p_dtype, eps_dtype = ctx.input_dtypes
+        return (
+            None if grad_A is None else grad_A.to(a_dtype),
+            None if grad_p is None else grad_p.to(p_dtype),
+            None if grad_eps is None else grad_eps.to(eps_dtype),
+            None,
+            None,
+        )
