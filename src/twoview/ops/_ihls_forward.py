@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from twoview.ops._ihls_robust import RobustWeight, relative_kkt
+from twoview.ops._ihls_rows import DenseGram, KroneckerGram
 
 
 def u_min(gram: Tensor) -> Tensor:
@@ -82,12 +83,13 @@ class FinishedPairs:
 
 
 def iterate(
-    rows, weigh: RobustWeight, f_init: Tensor, max_iters: int, tol: float,
+    rows: DenseGram | KroneckerGram, weigh: RobustWeight, f_init: Tensor, max_iters: int,
+    tol: float,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Reweighting steps from ``f_init`` until each pair converges or runs out of steps.
 
     Args:
-        rows: a row set of :mod:`twoview.ops._ihls_rows` (``residual``, ``gram``, ``subset``).
+        rows: the row set (dense or Kronecker), subset along with the working set.
         weigh: the robust weight of the batch.
         f_init: (B, d) float64 unit start.
         max_iters: maximum number of steps; tol: threshold on the relative KKT residual.

@@ -55,7 +55,7 @@ class EpipolarRows(NamedTuple):
                 raise ValueError(f"{name}: {label} must have shape (B, N, 2), got {shape}")
             if not x.is_floating_point():
                 raise ValueError(f"{name}: {label} must be floating point, got {x.dtype}")
-            if not bool(torch.isfinite(x).all()):
+            if not all_finite(x):
                 raise ValueError(f"{name}: {label} contains non-finite values (NaN or inf)")
         if x0.shape != x1.shape:
             raise ValueError(f"{name}: x0 and x1 must have the same shape, got "
@@ -68,7 +68,7 @@ class EpipolarRows(NamedTuple):
             raise ValueError(f"{name}: weights must have shape {(batch, n)}, got {shape}")
         elif not weights.is_floating_point():
             raise ValueError(f"{name}: weights must be floating point, got {weights.dtype}")
-        elif not bool(torch.isfinite(weights).all()):
+        elif not all_finite(weights):
             raise ValueError(f"{name}: weights contain non-finite values (NaN or inf)")
         return EpipolarRows(x0, x1, weights)
 
@@ -118,11 +118,23 @@ class DenseGram:
         return torch.bmm(self.At * weights, self.A)
 
 
-def _sym6(x: Tensor, dim: int) -> Tensor:
-    """The 6 distinct entries of xh xh^T, xh = (x, y, 1), in the order of ``_PAIRS``,
-    along ``dim`` (x has its 2 coordinates along that dim)."""
-    xs, ys = x.narrow(dim, 0, 1), x.narrow(dim, 1, 1)
-    return torch.cat((xs * x, xs, ys * ys, ys, torch.ones_like(xs)), dim)
+def _sym6(x: Tensor) -> Tensor:
+    """(B, N, 2) points -> (B, 6, N) the 6 distinct entries of xh xh^T, xh = (x, y, 1), in
+    the order of ``_PAIRS`` (written row by row: strided writes along N are slow)."""
+    xt = x.transpose(1, 2)
+    out = x.new_empty(x.shape[0], 6, x.shape[1])
+    torch.mul(xt[:, :1], xt, out=out[:, 0:2])
+    out[:, 2] = xt[:, 0]
+    torch.mul(xt[:, 1], xt[:, 1], out=out[:, 3])
+    out[:, 4] = xt[:, 1]
+    out[:, 5] = 1.0
+    return out
+
+
+def all_finite(t: Tensor) -> bool:
+    """isfinite(t).all(), by amax/amin (they propagate NaN and carry +-inf): two reductions
+    instead of a full boolean temporary."""
+    return not t.numel() or bool(torch.isfinite(t.amax()) & torch.isfinite(t.amin()))
 
 
 class KroneckerGram:
@@ -146,8 +158,8 @@ class KroneckerGram:
         g1t[:, 2] = gamma * eps.rsqrt()[:, None]
         torch.mul(x1.transpose(1, 2), g1t[:, 2:], out=g1t[:, :2])
         self.at = (g1t[:, :, None] * h0t[:, None]).view(batch, 9, n)
-        self.s1 = _sym6(x1.transpose(1, 2), 1).mul_(gamma.square()[:, None])
-        self.s0 = _sym6(x0, 2)
+        self.s1 = _sym6(x1).mul_(gamma.square()[:, None])
+        self.s0 = _sym6(x0).transpose(1, 2).contiguous()
         self.scatter = torch.tensor(_SCATTER, device=x0.device)
         self.buf_r = x0.new_empty(batch, 1, n)
         self.buf_s1w = torch.empty_like(self.s1)

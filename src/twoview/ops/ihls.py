@@ -8,12 +8,16 @@ by the majorise-minimise iteration f <- u_min(A^T diag(((A f)^2 + eps)^((p-2)/2)
 Rows of ``A`` are assumed to be already scaled by the per-match weights gamma; all-zero
 rows are padding and contribute nothing.
 
-The implicit backward differentiates the *signed* stationarity condition
+One loop (:mod:`twoview.ops._ihls_forward`) runs the iterations for both row sets (a dense
+design matrix, or :class:`EpipolarRows`, whose Gamma comes from Kronecker factor tables,
+:mod:`twoview.ops._ihls_rows`) and both backward modes (:class:`Backward`). The implicit
+backward differentiates the *signed* stationarity condition
 
     g(f, theta) = (I - f f^T) A^T (w(r) * r) = 0,   r = A f,  w(r) = p (r^2 + eps)^((p-2)/2)
 
 with the implicit function theorem on the tangent space of the unit sphere: one d x d
-solve plus one vector-Jacobian product, and nothing from the forward iterations is kept.
+solve plus one vector-Jacobian product, and nothing from the forward iterations is kept
+(:mod:`twoview.ops._ihls_backward`). The formulas live in :mod:`twoview.ops._ihls_robust`.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from torch import Tensor
 from twoview.ops._ihls_backward import ImplicitIHLS
 from twoview.ops._ihls_forward import iterate, u_min
 from twoview.ops._ihls_robust import RobustWeight
-from twoview.ops._ihls_rows import DenseGram, EpipolarRows, KroneckerGram
+from twoview.ops._ihls_rows import DenseGram, EpipolarRows, KroneckerGram, all_finite
 
 # A second-smallest eigenvalue of Gamma below this fraction of trace(Gamma) means the
 # minimiser is not unique (too few or collinear rows): the pair is flagged degenerate.
@@ -188,9 +192,7 @@ def _check_design(A: Tensor) -> None:
         raise ValueError(f"ihls: A must be floating point, got {A.dtype}")
     if A.shape[-1] < 2:
         raise ValueError(f"ihls: A must have d >= 2 columns, got shape {tuple(A.shape)}")
-    # amax/amin propagate NaN and carry +-inf: the same test as isfinite(A).all() in two
-    # reductions instead of a full boolean temporary
-    if A.numel() and not bool(torch.isfinite(A.amax()) & torch.isfinite(A.amin())):
+    if not all_finite(A):
         raise ValueError("ihls: A contains non-finite values (NaN or inf)")
 
 
