@@ -40,10 +40,11 @@ def scaled_weight(s: Tensor, p: Tensor, p_value: float | None = None,
     if p_value == 2.0:
         return s.fill_(1.0) if inplace else torch.ones_like(s)
     if p_value in _SQRT_FORMS:
-        u = s.add_(1.0).rsqrt_() if inplace else (s + 1.0).rsqrt()  # (1 + s)^(-1/2)
+        q = s.add_(1.0).sqrt_() if inplace else (s + 1.0).sqrt()  # (1 + s)^(1/2)
         if p_value == 1.0:
-            return u
-        return u.mul_(u.sqrt()) if inplace else u * u.sqrt()  # p = 0.5: (1 + s)^(-3/4)
+            return q.reciprocal_() if inplace else q.reciprocal()
+        # p = 0.5: ((1 + s)^(1/2) (1 + s)^(1/4))^-1 (reciprocal of sqrt: faster than rsqrt)
+        return q.mul_(q.sqrt()).reciprocal_() if inplace else (q * q.sqrt()).reciprocal()
     log1p = s.log1p_() if inplace else s.log1p()
     exponent = (p - 2.0) * 0.5
     return log1p.mul_(exponent).exp_() if inplace else (log1p * exponent).exp()

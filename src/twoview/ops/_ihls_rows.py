@@ -111,7 +111,10 @@ class DenseGram:
 
     def residual(self, f: Tensor) -> Tensor:
         """f (B, d) -> scaled residuals A f / sqrt(eps) as (B, 1, N)."""
-        return torch.bmm(f.unsqueeze(1), self.At) * self.inv_sqrt_eps
+        residual = torch.bmm(f.unsqueeze(1), self.At)
+        if torch.is_grad_enabled():  # the unrolled mode differentiates in eps
+            return residual * self.inv_sqrt_eps
+        return residual.mul_(self.inv_sqrt_eps)
 
     def gram(self, weights: Tensor) -> Tensor:
         """weights (B, 1, N) -> Gamma (B, d, d)."""
