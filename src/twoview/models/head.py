@@ -60,9 +60,9 @@ class GeometryHead(nn.Module):
     Step 0: gamma_0 = g_init(c0, c1, tau) and F_0 = weighted 8-point with gamma_0.
     Step m = 1..M: r = symmetric epipolar distance of the matches under F_{m-1} (pixels),
     gamma_m = g_ref(c0, c1, tau, min(r, clamp) / clamp, gamma_{m-1}) (shared weights across
-    steps), A = the epipolar rows gamma_m kron(c1h, c0h) (zero at padding, passed to the solver
-    as ``EpipolarRows``), f = IHLS(A) started
-    from the gamma-weighted least-squares solution (or from F_{m-1} if ``solver.warm_start``),
+    steps), A = the epipolar rows gamma_m kron(c1h, c0h) (zero at padding; the solver gets
+    them as ``EpipolarRows``), f = IHLS(A) started from the gamma-weighted least-squares
+    solution (or from F_{m-1} if ``solver.warm_start``),
     F_m = de-normalise(project_rank2(f)). Gradients flow into both nets through the IHLS
     backward, the 8-point solve and the residual input of g_ref.
 
