@@ -149,7 +149,7 @@ def ihls_solve(
         _check_design(A)
         batch, _, dim = A.shape
         dtype, device = A.dtype, A.device
-    check_start_and_stopping("ihls", f0, (batch, dim), max_iters, tol)
+    _check_start_and_stopping("ihls", f0, (batch, dim), max_iters, tol)
     p_b = _as_batch_param(p, "p", batch, device)
     eps_b = _as_batch_param(eps, "eps", batch, device)
     if bool((p_b <= 0).any() | (p_b > 2).any()):
@@ -196,7 +196,7 @@ def _check_design(A: Tensor) -> None:
         raise ValueError("ihls: A contains non-finite values (NaN or inf)")
 
 
-def check_start_and_stopping(
+def _check_start_and_stopping(
     name: str, f0: Tensor | None, shape: tuple[int, int], max_iters: int, tol: float
 ) -> None:
     """ValueError naming ``name`` unless f0 (if given) is finite with ``shape``, max_iters
