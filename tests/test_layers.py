@@ -24,14 +24,6 @@ twoview import); ``losses`` sits below ``models`` because the grad-RANSAC baseli
 subclasses :class:`twoview.losses.TwoViewLoss`; ``demo`` is an entry point, like train.py
 and eval.py outside the package."""
 
-KNOWN_CYCLES: set[frozenset[str]] = {
-    # the Newton tail is deleted by issue 15's op work; drop this entry when it is
-    frozenset({"twoview.ops._ihls_forward", "twoview.ops._ihls_newton"}),
-}
-"""Cycles that exist today and are being removed elsewhere; an entry that no longer
-matches a cycle fails the test, so the list cannot go stale."""
-
-
 @dataclass(frozen=True)
 class Edge:
     """One import: ``source`` imports ``target`` at ``line`` (``where`` says how)."""
@@ -203,18 +195,12 @@ def test_no_import_points_up_a_layer() -> None:
 
 
 def test_no_import_cycles() -> None:
-    cycles = [c for c in _cycles(EDGES) if frozenset(c) not in KNOWN_CYCLES]
+    cycles = list(_cycles(EDGES))
     detail = []
     for component in cycles:
         members = set(component)
         detail += [f"  {e}" for e in EDGES if e.source in members and e.target in members]
     assert not cycles, "import cycles:\n" + "\n".join(detail)
-
-
-def test_known_cycles_are_still_there() -> None:
-    found = {frozenset(c) for c in _cycles(EDGES)}
-    stale = [sorted(c) for c in KNOWN_CYCLES if c not in found]
-    assert not stale, f"KNOWN_CYCLES lists cycles that are gone; delete them: {stale}"
 
 
 @pytest.mark.parametrize("code, expected", [
