@@ -1,4 +1,7 @@
 # python train.py [group=option ...] [key=value ...]
+# The default job is what the group defaults below say: the IHLS geometry head (guided
+# start, model/init=guided) on embedded synthetic matches, sized for a 2-core CPU, then
+# every estimator on synthetic_easy and synthetic_hard (final_eval).
 # The defaults list is the override order: later entries win, `experiment` last.
 defaults:
   - _self_
@@ -19,8 +22,8 @@ defaults:
   - estimator: null
   # stage=matcher | head | end2end (the paper's three-stage schedule); null: geometry head
   - stage: null
-  # the CPU default; pick another with experiment=NAME (or experiment=null)
-  - experiment: synthetic_cpu
+  # experiment=NAME: a paper row or a CPU twin (conf/experiment), on top of the above
+  - experiment: null
   - hparams_search: null
   - debug: null
 

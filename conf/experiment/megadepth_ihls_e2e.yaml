@@ -7,19 +7,17 @@
 #   python eval.py experiment=megadepth_ihls_e2e data.root=TEST_ROOT data.index=INDEX ckpt=PATH
 # At eval the matcher weights come from the end-to-end checkpoint itself (ckpt).
 defaults:
-  - override /data: megadepth
-  - override /model: ihls_head
+  - base/megadepth_train
   - override /stage: end2end
-  - override /trainer: ddp
-  - override /benchmark: megadepth1500
+  # F_0 and M as in the paper: the weighted 8-point, M = iterations at evaluation too
+  - override /model/init: none
   - override /estimator: learned
 
-loftr_weights: null
 head_weights: null
 matcher:
-  config: outdoor
-  border_removal: 2
   weights: ${twoview_first:${ckpt},${loftr_weights}}
+model:
+  eval_iterations: null
 data:
   batch_size: 1
 trainer:
@@ -28,7 +26,3 @@ module:
   lr: 1.0e-5
   lambda_match: 1.0
   head_weights: ${head_weights}
-  epipolar_threshold: 1.0e-4
-loss:
-  lambda_rot: 10.0
-  lambda_epi: 1.0e-3

@@ -1,19 +1,13 @@
 # @package _global_
-# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, megadepth1500 (longer side 840, padded).
+# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, megadepth1500 (base/megadepth).
 # Nothing to train: python eval.py experiment=megadepth_magsac data.root=PATH data.index=PATH
 # (train.py on it evaluates the same row). loftr_weights: the official outdoor checkpoint.
 defaults:
-  - override /benchmark: megadepth1500
+  - base/megadepth
   - override /estimator: magsac
-  - override /matcher: loftr
   - override /data: paths
 
 trainable: false
-loftr_weights: null
-matcher:
-  config: outdoor
-  border_removal: 2
-  weights: ${loftr_weights}
 # MAGSAC++ with the paper's sigma bound raised from 1 to 5 px
 estimator:
   threshold_px: 5.0

@@ -7,6 +7,8 @@ defaults:
   - override /trainer: cpu
   - override /benchmark: rendered
   - override /estimator: learned
+  # the paper's head: weighted 8-point F_0, M = iterations at evaluation too
+  - override /model/init: none
 
 matcher:
   config: outdoor
@@ -28,3 +30,8 @@ module:
 loss:
   lambda_rot: 10.0
   lambda_epi: 1.0e-3
+  lambda_cls: 0.0
+solver:
+  tol: 1.0e-8
+model:
+  eval_iterations: null

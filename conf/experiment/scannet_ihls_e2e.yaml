@@ -7,19 +7,17 @@
 #   python eval.py experiment=scannet_ihls_e2e data.root=TEST_ROOT data.index=INDEX ckpt=PATH
 # At eval the matcher weights come from the end-to-end checkpoint itself (ckpt).
 defaults:
-  - override /data: scannet
-  - override /model: ihls_head
+  - base/scannet_train
   - override /stage: end2end
-  - override /trainer: ddp
-  - override /benchmark: scannet1500
+  # F_0 and M as in the paper: the weighted 8-point, M = iterations at evaluation too
+  - override /model/init: none
   - override /estimator: learned
 
-loftr_weights: null
 head_weights: null
 matcher:
-  config: indoor
-  border_removal: 0
   weights: ${twoview_first:${ckpt},${loftr_weights}}
+model:
+  eval_iterations: null
 data:
   batch_size: 2
 trainer:
@@ -28,7 +26,3 @@ module:
   lr: 1.0e-5
   lambda_match: 1.0
   head_weights: ${head_weights}
-  epipolar_threshold: 5.0e-4
-loss:
-  lambda_rot: 10.0
-  lambda_epi: 1.0e-3

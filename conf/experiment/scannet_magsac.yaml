@@ -1,19 +1,13 @@
 # @package _global_
-# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, scannet1500 (640x480).
+# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, scannet1500 (base/scannet).
 # Nothing to train: python eval.py experiment=scannet_magsac data.root=PATH data.index=PATH
 # (train.py on it evaluates the same row). loftr_weights: the official indoor checkpoint.
 defaults:
-  - override /benchmark: scannet1500
+  - base/scannet
   - override /estimator: magsac
-  - override /matcher: loftr
   - override /data: paths
 
 trainable: false
-loftr_weights: null
-matcher:
-  config: indoor
-  border_removal: 0
-  weights: ${loftr_weights}
 # MAGSAC++ with the paper's sigma bound raised from 1 to 5 px
 estimator:
   threshold_px: 5.0

@@ -4,13 +4,9 @@
 # (lr_scaling rescales lr to the actual total batch).
 #   python train.py experiment=scannet_matcher data.root=TRAIN_ROOT data.index=INDEX
 defaults:
-  - override /data: scannet
+  - base/scannet_train
   - override /stage: matcher
-  - override /trainer: ddp
 
-matcher:
-  config: indoor
-  border_removal: 0
 data:
   batch_size: 1
 trainer:
@@ -20,7 +16,6 @@ module:
   optimizer: adamw
   weight_decay: 0.1
   warmup_steps: 4800
-  epipolar_threshold: 5.0e-4
 lr_scaling:
   enabled: true
   base_batch: 64

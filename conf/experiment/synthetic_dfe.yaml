@@ -1,14 +1,6 @@
 # @package _global_
-# The dfe baseline on embedded synthetic data, sized for a 2-core CPU like synthetic_cpu:
-# lr 1e-3 and the auxiliary inlier BCE (lambda_cls, not in the paper) switched on.
+# CPU twin of the dfe rows (megadepth_dfe, scannet_dfe): the DFE head in place of the
+# default job's IHLS head, on the same embedded synthetic data and schedule.
+#   python train.py experiment=synthetic_dfe ; python eval.py estimator=dfe ckpt=PATH
 defaults:
-  - override /trainer: cpu
-  - override /data: synthetic
   - override /model: dfe
-
-trainer:
-  max_epochs: 4
-module:
-  lr: 1.0e-3
-loss:
-  lambda_cls: 1.0

@@ -1,15 +1,11 @@
 # @package _global_
-# The gradransac baseline on embedded synthetic data, sized for a 2-core CPU like synthetic_cpu:
-# lr 1e-3 and the auxiliary inlier BCE (lambda_cls, not in the paper) switched on.
+# CPU twin of the gradransac rows (megadepth_gradransac, scannet_gradransac): the ∇-RANSAC
+# head and its expected loss in place of the default job's IHLS head, on the same embedded
+# synthetic data and schedule, with the default job's auxiliary inlier BCE (lambda_cls).
+#   python train.py experiment=synthetic_gradransac ; python eval.py estimator=gradransac ckpt=PATH
 defaults:
-  - override /trainer: cpu
-  - override /data: synthetic
   - override /model: gradransac
   - override /loss: expected_twg
 
-trainer:
-  max_epochs: 4
-module:
-  lr: 1.0e-3
 loss:
   lambda_cls: 1.0

@@ -1,13 +1,17 @@
-# GeometryHead: g_init -> weighted 8-point F_0 -> M x (r_epi -> g_ref -> IHLS)
+# GeometryHead: g_init -> F_0 -> M x (r_epi -> g_ref -> IHLS)
+defaults:
+  # F_0: model/init=guided (gamma_0-guided hypothesize-and-verify) or none (the paper's
+  # weighted 8-point on all matches)
+  - init: guided
+  - _self_
+
 _target_: twoview.models.GeometryHead
 iterations: 2
-# refinement steps at validation/test (shared g_ref weights); null = iterations
-eval_iterations: null
+# refinement steps at validation/test (shared g_ref weights, the same model unrolled
+# further); null = iterations
+eval_iterations: 8
 mode: fundamental
 use_tau: true
-# F_0: null = the paper's weighted 8-point on all matches; a twoview.models.GuidedHypothesisInit
-# = gamma_0-guided hypothesize-and-verify, then a weighted 8-point on its consensus set
-init: null
 g_init:
   _target_: twoview.models.WeightNet
   in_channels: 8

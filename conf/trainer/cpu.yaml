@@ -2,7 +2,7 @@ _target_: lightning.Trainer
 default_root_dir: ${paths.output_dir}
 accelerator: cpu
 devices: 1
-max_epochs: 3
+max_epochs: 4
 gradient_clip_val: 0.5
 log_every_n_steps: 10
 check_val_every_n_epoch: 1

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
+import platform
+import subprocess
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -11,10 +15,15 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import torch
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from twoview import wandb_offline
+from twoview.estimators import Estimator, requires_checkpoint
+from twoview.evaluation import evaluate, format_table
 
 log = logging.getLogger("twoview")
 
@@ -34,13 +43,6 @@ def _finish_wandb() -> None:
 
 def run_record(cfg: DictConfig) -> dict[str, Any]:
     """Git commit, seed and a hash of the data configuration, saved next to every result."""
-    import hashlib
-    import json
-    import platform
-    import subprocess
-
-    import torch
-
     repo = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
@@ -59,8 +61,6 @@ def run_record(cfg: DictConfig) -> dict[str, Any]:
 
 
 def _save_run_record(cfg: DictConfig, out: Path) -> None:
-    import json
-
     OmegaConf.save(cfg, out / "config_resolved.yaml", resolve=True)
     (out / "run_record.json").write_text(json.dumps(run_record(cfg), indent=2) + "\n")
 
@@ -131,8 +131,6 @@ def evaluate_row(cfg: DictConfig, out: Path) -> float:
     Runs ``cfg.estimator`` on ``cfg.benchmark`` (``trainer.fast_dev_run``: 2 pairs), writes
     ``final_eval/<benchmark>/<estimator>.json`` and returns AUC@5 (a fraction).
     """
-    from twoview.evaluation import evaluate, format_table
-
     if cfg.get("benchmark") is None or cfg.get("estimator") is None:
         raise UsageError("trainable=false needs a benchmark and an estimator in the config")
     fast = bool((cfg.get("trainer") or {}).get("fast_dev_run"))
@@ -170,8 +168,6 @@ def _best_checkpoint(trainer: L.Trainer) -> str | None:
 
 def config_dir() -> Path:
     """The primary config directory of the running Hydra app (conf/ of the repo)."""
-    from hydra.core.hydra_config import HydraConfig
-
     if HydraConfig.initialized():
         for source in HydraConfig.get().runtime.config_sources:
             if source.provider == "main" and source.schema == "file":
@@ -179,13 +175,18 @@ def config_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "conf"
 
 
+def _group_cfg(group: str, name: str) -> DictConfig:
+    """Load conf/<group>/<name>.yaml; an unknown name is a :class:`UsageError`."""
+    path = config_dir() / group / f"{name}.yaml"
+    if not path.exists():
+        choices = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
+        raise UsageError(f"unknown {group} '{name}'; choose from {choices}")
+    return OmegaConf.load(path)
+
+
 def _benchmark_cfg(name: str, context: DictConfig | None = None) -> DictConfig:
     """Load conf/benchmark/<name>.yaml; ``${data.*}`` and ``${matcher}`` resolve in context."""
-    path = config_dir() / "benchmark" / f"{name}.yaml"
-    if not path.exists():
-        choices = sorted(p.stem for p in path.parent.glob("*.yaml"))
-        raise ValueError(f"unknown benchmark '{name}'; choose from {choices}")
-    root = {"benchmark": OmegaConf.load(path)}
+    root = {"benchmark": _group_cfg("benchmark", name)}
     for key in ("data", "matcher"):
         if context is not None and context.get(key) is not None:
             root[key] = context[key]
@@ -208,22 +209,21 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
             max_pairs: int | None, out: Path, context: DictConfig | None = None) -> list[Any]:
     """Run each estimator on each benchmark (the same pairs), write JSONs and a table.
 
-    Estimators that need a checkpoint (learned, dfe, gradransac) take it from
+    Each estimator is built from its config, conf/estimator/<name>.yaml. Those that need a
+    checkpoint (:func:`twoview.estimators.requires_checkpoint`) take it from
     ``checkpoints[name]``; without one they are skipped with a warning.
     """
-    from twoview.estimators import build
-    from twoview.evaluation import evaluate, format_table
-
-    needs_ckpt = {"learned", "dfe", "gradransac"}
+    configs = {name: _group_cfg("estimator", name) for name in estimators}
     results = []
     for bench_name in benchmarks:
         dataset = instantiate(_benchmark_cfg(bench_name, context).dataset)
-        for est_name in estimators:
-            if est_name in needs_ckpt and not checkpoints.get(est_name):
-                log.warning("no checkpoint for '%s', skipping it", est_name)
-                continue
-            kwargs = {"ckpt": checkpoints[est_name]} if est_name in needs_ckpt else {}
-            result = evaluate(build(est_name, **kwargs), dataset, max_pairs=max_pairs,
+        for est_name, est_cfg in configs.items():
+            if requires_checkpoint(est_cfg.name):
+                if not checkpoints.get(est_name):
+                    log.warning("no checkpoint for '%s', skipping it", est_name)
+                    continue
+                est_cfg.ckpt = checkpoints[est_name]
+            result = evaluate(build_estimator(est_cfg), dataset, max_pairs=max_pairs,
                               desc=f"{bench_name}/{est_name}", benchmark=bench_name)
             result.write_json(out / bench_name / f"{est_name}.json")
             results.append(result)
@@ -241,8 +241,6 @@ class UsageError(Exception):
 def one_line_errors(prog: str) -> Iterator[None]:
     """Turn configuration problems into a one-line exit message of ``prog`` (no traceback):
     a :class:`UsageError`, or a required (``???``) setting left unset."""
-    from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
-
     try:
         yield
     except UsageError as err:
@@ -253,16 +251,16 @@ def one_line_errors(prog: str) -> Iterator[None]:
                  "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
 
 
-def build_estimator(cfg: DictConfig) -> Any:
-    """``twoview.estimators.build`` from an estimator config, without Hydra's error wrapping."""
-    from twoview.estimators import build
-
-    kwargs = OmegaConf.to_container(cfg, resolve=True)
-    kwargs.pop("_target_", None)
+def build_estimator(cfg: DictConfig) -> Estimator:
+    """Instantiate an estimator config (conf/estimator); a missing checkpoint file or a bad
+    setting becomes a one-line :class:`UsageError` instead of Hydra's wrapped error."""
     try:
-        return build(**kwargs)
-    except (FileNotFoundError, ValueError) as err:
-        raise UsageError(str(err)) from err
+        return instantiate(cfg)
+    except Exception as err:  # Hydra wraps constructor errors; surface the cause plainly
+        cause = err.__cause__ if err.__cause__ is not None else err
+        if isinstance(cause, (FileNotFoundError, ValueError)):
+            raise UsageError(str(cause)) from err
+        raise
 
 
 def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
@@ -271,8 +269,6 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
     With ``compare=[names]`` it runs those estimators on ``compare_benchmarks`` instead,
     on the same pairs, in one run (checkpoints from ``checkpoints={name: path}``).
     """
-    from twoview.evaluation import evaluate, format_table
-
     if cfg.get("compare"):
         checkpoints = dict(cfg.get("checkpoints") or {})
         if cfg.get("ckpt"):

@@ -1,19 +1,35 @@
-"""Every config composes, and every _target_ instantiates."""
+"""Every config composes, every _target_ instantiates, and every constructor config mirrors
+its constructor's signature."""
 
 from __future__ import annotations
 
+import importlib.util
+import inspect
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
-from hydra.utils import instantiate
-from omegaconf import OmegaConf, open_dict
+from hydra.utils import get_object, instantiate
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 import twoview  # noqa: F401  (registers the resolvers the configs use)
+from twoview.estimators import ESTIMATORS, requires_checkpoint
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
-NEEDS_CKPT = {"learned", "dfe", "gradransac"}
+# the groups whose options are constructor configs (a _target_ per option, at the top or, for
+# benchmark, callbacks and logger, one level down); the groups left out are global overlays
+# (experiment, stage, debug, hparams_search), paths and hydra
+CONSTRUCTOR_GROUPS = ("benchmark", "callbacks", "data", "estimator", "logger", "loss",
+                      "match_loss", "matcher", "model", "model/init", "module", "solver",
+                      "trainer")
+# options that are deliberately no constructor: eval.py's data paths, the paper's F_0 (null)
+NOT_CONSTRUCTORS = {"data/paths", "model/init/none"}
+HYDRA_KEYS = {"_target_", "_recursive_", "_convert_", "_partial_"}
+# where a target's **kwargs go, when it is not a classmethod forwarding them to its class
+KWARGS_GO_TO = {"twoview.data.SyntheticTwoView": "twoview.data.synthetic.SyntheticConfig"}
 
 
 def _options(group: str) -> list[str]:
@@ -30,6 +46,11 @@ def _compose(name: str, overrides: list[str]):
     return cfg
 
 
+def test_every_config_group_has_options() -> None:
+    for group in (*CONSTRUCTOR_GROUPS, "experiment"):
+        assert _options(group), f"conf/{group} has no options"
+
+
 @pytest.mark.parametrize("trainer", _options("trainer"))
 @pytest.mark.parametrize("logger", _options("logger"))
 def test_train_groups_compose(trainer: str, logger: str) -> None:
@@ -39,12 +60,29 @@ def test_train_groups_compose(trainer: str, logger: str) -> None:
     assert cfg.trainer._target_ == "lightning.Trainer"
 
 
-@pytest.mark.parametrize("experiment", _options("experiment") or [None])
-def test_experiments_compose(experiment: str | None) -> None:
-    if experiment is None:
-        pytest.skip("no experiment configs yet")
+@pytest.mark.parametrize("experiment", _options("experiment"))
+def test_experiments_compose(experiment: str) -> None:
     cfg = _compose("train", [f"experiment={experiment}"])
-    OmegaConf.to_container(cfg.module, resolve=True)
+    assert cfg.hydra.runtime.choices.experiment == experiment
+    module = OmegaConf.to_container(cfg.module, resolve=True)
+    assert module["_target_"].startswith("twoview.lit.")
+
+
+def test_default_job_is_the_group_defaults() -> None:
+    """python train.py runs no experiment: its settings are those of the group options."""
+    cfg = _compose("train", [])
+    choices = cfg.hydra.runtime.choices
+    assert choices.experiment is None and choices["model/init"] == "guided"
+    for group in ("model", "model/init", "solver", "loss", "module", "trainer", "data"):
+        node = OmegaConf.select(cfg, group.replace("/", "."))
+        option = OmegaConf.load(CONF / group / f"{choices[group]}.yaml")
+        for key in option:
+            if key == "defaults" or OmegaConf.is_interpolation(option, str(key)):
+                continue
+            ours = OmegaConf.to_container(option, resolve=False)[key]
+            got = node[key]
+            got = OmegaConf.to_container(got) if OmegaConf.is_config(got) else got
+            assert got == ours, f"{group}={choices[group]}: {key} is {got}, not {ours}"
 
 
 def test_default_train_config_instantiates() -> None:
@@ -52,12 +90,21 @@ def test_default_train_config_instantiates() -> None:
     module = instantiate(cfg.module)
     datamodule = instantiate(cfg.data)
     assert module.head.iterations == cfg.model.iterations
+    assert type(module.head.init).__name__ == "GuidedHypothesisInit"
+    assert module.head.init.num_hypotheses == cfg.model.init.num_hypotheses
     assert datamodule.hparams.batch_size == cfg.data.batch_size
     for name in ("model_checkpoint", "lr_monitor"):
         instantiate(cfg.callbacks[name])
 
 
-@pytest.mark.parametrize("estimator", [e for e in _options("estimator") if e not in NEEDS_CKPT])
+def test_model_init_none_is_the_papers_start() -> None:
+    cfg = _compose("train", ["model/init=none"])
+    assert cfg.model.init is None
+    assert instantiate(cfg.module).head.init is None
+
+
+@pytest.mark.parametrize("estimator", [e for e in _options("estimator")
+                                       if not requires_checkpoint(e)])
 @pytest.mark.parametrize("bench", [b for b in _options("benchmark") if b.startswith("synthetic")])
 def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
     cfg = _compose("eval", [f"estimator={estimator}", f"benchmark={bench}"])
@@ -67,19 +114,136 @@ def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
     assert len(dataset) == 500
 
 
-def test_learned_estimator_needs_a_checkpoint() -> None:
-    cfg = _compose("eval", ["estimator=learned"])
+@pytest.mark.parametrize("estimator", [e for e in _options("estimator") if requires_checkpoint(e)])
+def test_checkpoint_estimators_need_a_checkpoint(estimator: str) -> None:
+    cfg = _compose("eval", [f"estimator={estimator}"])
+    assert cfg.estimator.ckpt is None
     with pytest.raises(Exception, match="ckpt"):
         instantiate(cfg.estimator)
 
 
+def test_checkpoint_estimators_are_the_learned_ones() -> None:
+    needs = {name for name in ESTIMATORS if requires_checkpoint(name)}
+    assert needs == {"learned", "dfe", "gradransac"}
+    with pytest.raises(ValueError, match="unknown estimator 'nope'"):
+        requires_checkpoint("nope")
+
+
+@pytest.mark.parametrize("estimator", _options("estimator"))
+def test_estimator_configs_name_their_registered_estimator(estimator: str) -> None:
+    cfg = OmegaConf.load(CONF / "estimator" / f"{estimator}.yaml")
+    assert cfg._target_ == "twoview.estimators.build" and cfg.name == estimator
+    assert estimator in ESTIMATORS
+    # a checkpoint estimator's config takes the run's checkpoint, the others have no ckpt
+    assert ("ckpt" in cfg) == requires_checkpoint(estimator)
+
+
+# --- configs mirror constructors ------------------------------------------------------------
+
+
+def _targets(node: Any, where: str) -> Iterator[tuple[str, DictConfig]]:
+    """Every (location, config) with a ``_target_`` in ``node``, at any depth (interpolations
+    point at other groups, which are checked on their own)."""
+    if isinstance(node, DictConfig):
+        if "_target_" in node:
+            yield where, node
+        for key in node:
+            if not (OmegaConf.is_interpolation(node, str(key)) or OmegaConf.is_missing(node, key)):
+                yield from _targets(node[key], f"{where}.{key}")
+    elif isinstance(node, ListConfig):
+        for i, item in enumerate(node):
+            yield from _targets(item, f"{where}[{i}]")
+
+
+def _parameters(cfg: DictConfig) -> dict[str, inspect.Parameter]:
+    """The named parameters a ``_target_`` config may set.
+
+    ``twoview.estimators.build(name, **overrides)`` forwards to the registered factory
+    ``name``. Other ``**kwargs`` go to the class of a classmethod
+    (``MegaDepthDataset.from_list``), to the parent class of a class
+    (``ExpectedTwoViewLoss`` -> ``TwoViewLoss``), or as :data:`KWARGS_GO_TO` says.
+    """
+    target = get_object(cfg._target_)
+    if cfg._target_ == "twoview.estimators.build":
+        target = ESTIMATORS[cfg.name]
+    params = dict(inspect.signature(target).parameters)
+    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        if cfg._target_ in KWARGS_GO_TO:
+            receiver = get_object(KWARGS_GO_TO[cfg._target_])
+        elif inspect.isclass(target):
+            receiver = target.__mro__[1]
+        else:
+            receiver = getattr(target, "__self__", None)
+        assert inspect.isclass(receiver), f"{cfg._target_}: where do its **kwargs go?"
+        # allowed, never required: the forwarding target may pass some itself
+        params.update({n: p.replace(default=None) for n, p in
+                       inspect.signature(receiver).parameters.items() if n not in params})
+    return {n: p for n, p in params.items()
+            if n != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+
+
+def _constructor_options() -> list[str]:
+    return [f"{group}={name}" for group in CONSTRUCTOR_GROUPS for name in _options(group)]
+
+
+@pytest.mark.parametrize("option", _constructor_options())
+def test_configs_mirror_their_constructors(option: str) -> None:
+    """Every key of a ``_target_`` config is a parameter of the target, and every required
+    parameter has a key (``name`` of an estimator config picks the registered factory).
+
+    Each option is checked as train.py composes it (its own defaults list included).
+    """
+    group, name = option.split("=")
+    cfg = OmegaConf.select(_compose("train", [option]), group.replace("/", "."))
+    found = list(_targets(cfg, group))
+    if f"{group}/{name}" in NOT_CONSTRUCTORS:
+        assert not found, f"{option}: expected no _target_"
+        return
+    assert found, f"{option}: no _target_"
+    for where, node in found:
+        params = _parameters(node)
+        keys = {str(k) for k in node} - HYDRA_KEYS
+        if node._target_ == "twoview.estimators.build":
+            keys -= {"name"}
+        assert keys <= set(params), f"{where}: not parameters of {node._target_}: " \
+                                    f"{sorted(keys - set(params))}"
+        required = {n for n, p in params.items() if p.default is p.empty}
+        assert required <= keys, f"{where}: required by {node._target_}: " \
+                                 f"{sorted(required - keys)}"
+
+
 @pytest.mark.parametrize("module", _options("module"))
 def test_module_configs_mirror_their_constructors(module: str) -> None:
-    import inspect
-
-    from hydra.utils import get_class
-
+    """A module config lists every constructor argument (they become the saved hparams)."""
     cfg = OmegaConf.load(CONF / "module" / f"{module}.yaml")
-    params = set(inspect.signature(get_class(cfg._target_).__init__).parameters) - {"self"}
+    params = set(inspect.signature(get_object(cfg._target_).__init__).parameters) - {"self"}
     keys = {k for k in cfg if not str(k).startswith("_")}
     assert keys == params, f"config only: {keys - params}; constructor only: {params - keys}"
+
+
+# --- launchers ------------------------------------------------------------------------------
+
+# what a cluster job asks the scheduler for; the rest (folder, job name, logs) is the same for
+# a local and a SLURM submitit run
+CLUSTER_SETTINGS = {
+    "timeout_min", "cpus_per_task", "gpus_per_node", "tasks_per_node", "mem_gb", "nodes",
+    "partition", "qos", "comment", "constraint", "exclude", "gres", "cpus_per_gpu",
+    "gpus_per_task", "mem_per_gpu", "mem_per_cpu", "account", "signal_delay_s",
+    "max_num_timeout", "additional_parameters", "array_parallelism", "setup",
+}
+# the job's own settings, which must agree between the two
+JOB_SETTINGS = {"name", "submitit_folder", "stderr_to_stdout"}
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+                    reason="hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
+def test_slurm_and_submitit_local_launchers_differ_only_in_cluster_settings() -> None:
+    slurm, local = (OmegaConf.to_container(_compose("train", [f"hydra/launcher={name}"])
+                                           .hydra.launcher, resolve=False)
+                    for name in ("slurm", "submitit_local"))
+    assert slurm["_target_"].endswith("SlurmLauncher")
+    assert local["_target_"].endswith("LocalLauncher")
+    keys = (set(slurm) | set(local)) - {"_target_"}
+    differ = {k for k in keys if slurm.get(k) != local.get(k)}
+    assert differ <= CLUSTER_SETTINGS, f"not cluster settings: {sorted(differ - CLUSTER_SETTINGS)}"
+    assert keys <= CLUSTER_SETTINGS | JOB_SETTINGS, sorted(keys - CLUSTER_SETTINGS - JOB_SETTINGS)

@@ -17,14 +17,15 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
 import twoview  # noqa: F401  (registers the resolvers the configs use)
+from twoview.estimators import requires_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 CONF = ROOT / "conf"
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
 ROWS = ("ransac", "magsac", "dfe", "gradransac", "ihls", "ihls_e2e")
+# the CPU twin of each paper row; the ihls twin is the default job (python train.py)
 TWINS = {"ransac": "synthetic_ransac", "magsac": "synthetic_magsac", "dfe": "synthetic_dfe",
-         "gradransac": "synthetic_gradransac", "ihls": "synthetic_ihls",
-         "ihls_e2e": "rendered_ihls_e2e"}
+         "gradransac": "synthetic_gradransac", "ihls": None, "ihls_e2e": "rendered_end2end"}
 NEEDS_DATA = ("megadepth_", "scannet_")
 
 
@@ -43,9 +44,59 @@ def test_every_paper_row_and_twin_exists() -> None:
         for row in ROWS:
             assert f"{dataset}_{row}" in EXPERIMENTS
     for twin in TWINS.values():
-        assert twin in EXPERIMENTS
+        assert twin is None or twin in EXPERIMENTS
     for stage in ("matcher", "head", "end2end"):
         assert f"rendered_{stage}" in EXPERIMENTS
+
+
+def _job(experiment: str | None) -> dict:
+    cfg = _compose("train", [] if experiment is None else [f"experiment={experiment}"])
+    with open_dict(cfg):
+        cfg.pop("hydra")
+    return OmegaConf.to_container(cfg, resolve=False)
+
+
+def test_no_experiment_is_another_under_a_second_name() -> None:
+    """No alias: every experiment, and the default job, is a job of its own."""
+    jobs = {name: _job(name) for name in [None, *EXPERIMENTS]}
+    names = list(jobs)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert jobs[a] != jobs[b], f"experiment {a} and {b} are the same job"
+
+
+def test_the_ihls_twin_is_the_default_job() -> None:
+    cfg = _compose("train", [])
+    choices = cfg.hydra.runtime.choices
+    assert choices.experiment is None and choices.model == "ihls_head"
+    assert choices.data == "synthetic" and choices.trainer == "cpu"
+    assert "learned" in cfg.final_eval.estimators
+
+
+@pytest.mark.parametrize("dataset", ["megadepth", "scannet"])
+def test_dataset_rows_share_their_base(dataset: str) -> None:
+    """Every megadepth_*/scannet_* file builds on base/<dataset>: a row states what differs."""
+    bases = {f"base/{dataset}", f"base/{dataset}_train"}
+    base = _leaves(OmegaConf.merge(*(OmegaConf.load(CONF / "experiment" / f"{b}.yaml")
+                                     for b in sorted(bases))))
+    for name in (e for e in EXPERIMENTS if e.startswith(f"{dataset}_")):
+        row = OmegaConf.load(CONF / "experiment" / f"{name}.yaml")
+        assert row.defaults[0] in bases, f"{name}: its defaults do not start with a base"
+        same = {k for k, v in _leaves(row).items() if k in base and base[k] == v}
+        assert not same, f"{name} restates its base: {sorted(same)}"
+
+
+def _leaves(cfg) -> dict:
+    """Dotted key -> value of every leaf outside the defaults list (interpolations as text)."""
+    def walk(node, prefix):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                yield from walk(v, f"{prefix}{k}.")
+        else:
+            yield prefix[:-1], node
+    body = OmegaConf.to_container(cfg, resolve=False)
+    body.pop("defaults", None)
+    return dict(walk(body, ""))
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -73,7 +124,7 @@ def test_experiment_composes_for_eval(experiment: str) -> None:
     with open_dict(cfg):
         cfg.pop("hydra")
     OmegaConf.to_container(cfg, resolve=True)
-    if cfg.estimator.name not in ("learned", "dfe", "gradransac"):
+    if not requires_checkpoint(cfg.estimator.name):
         assert instantiate(cfg.estimator).name == cfg.estimator.name
 
 
@@ -148,7 +199,7 @@ def _run(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
 
 
 def test_smoke_sweep_over_the_cpu_twins(tmp_path: Path) -> None:
-    twins = sorted(TWINS.values())
+    twins = sorted(t for t in TWINS.values() if t is not None)
     proc = _run("-m", f"experiment={','.join(twins)}", "++trainer.fast_dev_run=true",
                 "data.val.num_pairs=2", f"hydra.sweep.dir={tmp_path}")
     assert proc.returncode == 0, proc.stderr[-4000:]

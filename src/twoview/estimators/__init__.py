@@ -1,7 +1,8 @@
 """Relative-pose estimators: one slot, one result type (glue-factory's solver slot).
 
 Registered names: ``ransac``, ``magsac``, ``magsac_px`` (OpenCV), ``lsq``, ``ihls``
-(classic) and ``learned`` (the GeometryHead, ``build("learned", ckpt=PATH)``).
+(classic), and ``learned`` (the GeometryHead), ``dfe`` and ``gradransac``, which load a trained
+checkpoint (``build("learned", ckpt=PATH)``; :func:`requires_checkpoint` tells them apart).
 """
 
 import twoview.estimators.baselines  # noqa: F401  (registers dfe, gradransac)
@@ -13,6 +14,7 @@ from twoview.estimators.base import (
     available_estimators,
     build,
     register,
+    requires_checkpoint,
 )
 from twoview.estimators.classic import IHLSEstimator, LSQEstimator
 from twoview.estimators.learned import LearnedEstimator
@@ -32,4 +34,5 @@ __all__ = [
     "available_estimators",
     "build",
     "register",
+    "requires_checkpoint",
 ]

@@ -15,6 +15,7 @@ Example:
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 from collections.abc import Callable
@@ -33,6 +34,7 @@ __all__ = [
     "available_estimators",
     "build",
     "register",
+    "requires_checkpoint",
     "to_numpy",
 ]
 
@@ -42,6 +44,9 @@ _WARNED: set[tuple[str, str]] = set()
 
 ESTIMATORS: dict[str, Callable[..., Estimator]] = {}
 """Registry: estimator name -> factory (a class or a function) taking keyword overrides."""
+
+_NEEDS_CHECKPOINT: dict[str, bool] = {}
+"""Registry: estimator name -> whether its factory loads a trained checkpoint (``ckpt``)."""
 
 
 @dataclass
@@ -223,6 +228,9 @@ def _finite_pose(result: EstimatorResult) -> bool:
 def register(name: str) -> Callable[[Callable[..., Estimator]], Callable[..., Estimator]]:
     """Decorator adding a factory (class or function) to :data:`ESTIMATORS` under ``name``.
 
+    A factory with a ``ckpt`` parameter is recorded as one that needs a trained checkpoint
+    (see :func:`requires_checkpoint`).
+
     Raises:
         ValueError: if ``name`` is already registered with a different factory.
     """
@@ -231,9 +239,27 @@ def register(name: str) -> Callable[[Callable[..., Estimator]], Callable[..., Es
         if name in ESTIMATORS and ESTIMATORS[name] is not factory:
             raise ValueError(f"estimator {name!r} is already registered")
         ESTIMATORS[name] = factory
+        _NEEDS_CHECKPOINT[name] = "ckpt" in inspect.signature(factory).parameters
         return factory
 
     return deco
+
+
+def requires_checkpoint(name: str) -> bool:
+    """Whether the registered estimator ``name`` is built from a trained checkpoint (``ckpt``).
+
+    Raises:
+        ValueError: unknown name (the message lists the valid names).
+    """
+    _check_name(name)
+    return _NEEDS_CHECKPOINT[name]
+
+
+def _check_name(name: str) -> None:
+    if name not in ESTIMATORS:
+        raise ValueError(
+            f"unknown estimator {name!r}; valid: {', '.join(available_estimators())}"
+        )
 
 
 def available_estimators() -> list[str]:
@@ -255,8 +281,5 @@ def build(name: str, **overrides: Any) -> Estimator:
         ValueError: unknown name (the message lists the valid names).
         TypeError: an override the estimator does not accept.
     """
-    if name not in ESTIMATORS:
-        raise ValueError(
-            f"unknown estimator {name!r}; valid: {', '.join(available_estimators())}"
-        )
+    _check_name(name)
     return ESTIMATORS[name](**overrides)
