@@ -1,3 +1,3 @@
-# MAGSAC++ on pixel points with K passed in (the strongest OpenCV configuration for E)
+# MAGSAC++ (cv2.USAC_MAGSAC) on pixel points, with K passed in
 _target_: twoview.estimators.build
 name: magsac_px

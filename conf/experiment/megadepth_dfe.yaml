@@ -1,5 +1,6 @@
 # @package _global_
-# Paper table row: DFE (Ranftl & Koltun), same setup as ours, megadepth1500; stage 2 (base/megadepth_train).
+# Paper table row: DFE (Ranftl & Koltun), same setup as ours, megadepth1500.
+# Trained in stage 2 as base/megadepth_train says.
 #   python train.py experiment=megadepth_dfe data.root=TRAIN_ROOT data.index=INDEX loftr_weights=CKPT
 #   python eval.py experiment=megadepth_dfe data.root=TEST_ROOT data.index=INDEX loftr_weights=CKPT ckpt=PATH
 defaults:

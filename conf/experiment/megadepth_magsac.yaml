@@ -1,5 +1,5 @@
 # @package _global_
-# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, megadepth1500 (base/megadepth).
+# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, megadepth1500.
 # Nothing to train: python eval.py experiment=megadepth_magsac data.root=PATH data.index=PATH
 # (train.py on it evaluates the same row). loftr_weights: the official outdoor checkpoint.
 defaults:

@@ -1,5 +1,5 @@
 # @package _global_
-# Paper table row: RANSAC (OpenCV, LoFTR protocol) on LoFTR matches, megadepth1500 (base/megadepth).
+# Paper table row: RANSAC (OpenCV, LoFTR protocol) on LoFTR matches, megadepth1500.
 # Nothing to train: python eval.py experiment=megadepth_ransac data.root=PATH data.index=PATH
 # (train.py on it evaluates the same row). loftr_weights: the official outdoor checkpoint.
 defaults:

@@ -14,7 +14,7 @@ matcher:
   config: outdoor
   coarse_threshold: 0.02
   border_removal: 2
-# 120x160 images keep a CPU step at a few seconds
+# 120x160 images keep CPU steps short
 data:
   train:
     image_size: [120, 160]

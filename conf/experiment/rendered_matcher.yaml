@@ -1,5 +1,5 @@
 # @package _global_
-# CPU variant of stage=matcher: LoFTR from scratch on rendered rooms (120x160), minutes.
+# CPU variant of stage=matcher: LoFTR from scratch on rendered rooms (120x160).
 #   python train.py experiment=rendered_matcher
 defaults:
   - override /data: rendered
@@ -9,7 +9,7 @@ defaults:
 matcher:
   config: outdoor
   border_removal: 2
-# 120x160 images keep a CPU step at a few seconds
+# 120x160 images keep CPU steps short
 data:
   train:
     image_size: [120, 160]

@@ -1,5 +1,6 @@
 # @package _global_
-# Paper table row: IHLS geometry head (ours), scannet1500; stage 2 (base/scannet_train).
+# Paper table row: IHLS geometry head (ours), scannet1500.
+# Trained in stage 2 as base/scannet_train says.
 #   python train.py experiment=scannet_ihls data.root=TRAIN_ROOT data.index=INDEX loftr_weights=CKPT
 #   python eval.py experiment=scannet_ihls data.root=TEST_ROOT data.index=INDEX loftr_weights=CKPT ckpt=PATH
 defaults:

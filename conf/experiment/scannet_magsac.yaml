@@ -1,5 +1,5 @@
 # @package _global_
-# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, scannet1500 (base/scannet).
+# Paper table row: MAGSAC++ (cv2.USAC_MAGSAC), sigma 5 on LoFTR matches, scannet1500.
 # Nothing to train: python eval.py experiment=scannet_magsac data.root=PATH data.index=PATH
 # (train.py on it evaluates the same row). loftr_weights: the official indoor checkpoint.
 defaults:

@@ -1,5 +1,5 @@
 # @package _global_
-# Paper table row: RANSAC (OpenCV, LoFTR protocol) on LoFTR matches, scannet1500 (base/scannet).
+# Paper table row: RANSAC (OpenCV, LoFTR protocol) on LoFTR matches, scannet1500.
 # Nothing to train: python eval.py experiment=scannet_ransac data.root=PATH data.index=PATH
 # (train.py on it evaluates the same row). loftr_weights: the official indoor checkpoint.
 defaults:

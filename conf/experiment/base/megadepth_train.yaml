@@ -1,6 +1,6 @@
 # @package _global_
-# What every trained megadepth_* row shares: megadepth training data, 8-GPU DDP, the paper's loss
-# (lambda_rot 10, lambda_epi 1e-3, no auxiliary inlier BCE), IHLS tol 1e-8 and the
+# What every trained megadepth_* row shares: megadepth training data, 8-GPU DDP, the
+# paper's loss (lambda_rot 10, lambda_epi 1e-3, no auxiliary inlier BCE), IHLS tol 1e-8 and the
 # schedule of stage 2 (stage=head: the head on the matches of the frozen LoFTR), 48 epochs
 # at a total batch of 16 (2 per GPU x 8), Adam lr 1e-4. The e2e and matcher rows
 # override the stage and its schedule.
