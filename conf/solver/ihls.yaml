@@ -3,7 +3,7 @@ _target_: twoview.models.IHLSSolver
 p: 0.5
 eps: 1.0e-6
 max_iters: 100
-tol: 1.0e-8
+tol: 1.0e-6
 backward: implicit   # implicit | unrolled
 learn_p: false
 learn_eps: false
