@@ -12,7 +12,5 @@ module:
   warmup_steps: 50
 loss:
   lambda_cls: 3.0
-solver:
-  tol: 1.0e-6
 model:
   iterations: 3
