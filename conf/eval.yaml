@@ -28,6 +28,7 @@ progress: true
 
 # one run, many estimators on the same pairs:
 #   python eval.py "compare=[ransac,magsac,ihls,dfe]" +checkpoints.dfe=PATH
+# on `benchmark`, or on several: compare_benchmarks=[synthetic_easy,synthetic_hard]
 compare: null
-compare_benchmarks: [synthetic_easy, synthetic_hard]
+compare_benchmarks: null
 checkpoints: {}

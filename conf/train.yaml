@@ -43,6 +43,6 @@ final_eval:
   enabled: true
   benchmarks: [synthetic_easy, synthetic_hard]
   max_pairs: 200
-  estimators: [ransac, magsac, magsac_px, lsq, ihls, learned]
+  estimators: [ransac, magsac, magsac_px, poselib, lsq, ihls, learned]
   # checkpoints of other learned estimators to include, e.g. {dfe: PATH}
   checkpoints: {}

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 import torch
 
-from twoview.estimators import available_estimators, build
+from twoview.estimators import available_estimators, build, requires_checkpoint
 from twoview.geometry import relative_pose_error, sampson_distance
 from twoview.models.matchers import LightGlueMatcher, Matcher, SIFTMatcher
 
@@ -238,14 +238,7 @@ def _fmt(a: np.ndarray | None) -> str:
 
 def estimator_names() -> list[str]:
     """The registered estimators that build without a checkpoint (the demo's choices)."""
-    names = []
-    for name in available_estimators():
-        try:
-            build(name)
-        except (ValueError, TypeError, FileNotFoundError):
-            continue
-        names.append(name)
-    return names
+    return [name for name in available_estimators() if not requires_checkpoint(name)]
 
 
 def _parser(estimators: Sequence[str]) -> argparse.ArgumentParser:

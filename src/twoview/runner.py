@@ -185,7 +185,10 @@ def _group_cfg(group: str, name: str) -> DictConfig:
 
 
 def _benchmark_cfg(name: str, context: DictConfig | None = None) -> DictConfig:
-    """Load conf/benchmark/<name>.yaml; ``${data.*}`` and ``${matcher}`` resolve in context."""
+    """Load conf/benchmark/<name>.yaml; ``${data.*}`` and ``${matcher}`` resolve in context.
+    The context's own benchmark, with its overrides, when it is the one named."""
+    if context is not None and (context.get("benchmark") or {}).get("name") == name:
+        return context.benchmark
     root = {"benchmark": _group_cfg("benchmark", name)}
     for key in ("data", "matcher"):
         if context is not None and context.get(key) is not None:
@@ -217,6 +220,8 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     results = []
     for bench_name in benchmarks:
         dataset = instantiate(_benchmark_cfg(bench_name, context).dataset)
+        if hasattr(dataset, "prepare"):  # run the matcher once, with a progress bar
+            dataset.prepare(max_pairs, progress=context is None or context.get("progress", True))
         for est_name, est_cfg in configs.items():
             if requires_checkpoint(est_cfg.name):
                 if not checkpoints.get(est_name):
@@ -266,19 +271,23 @@ def build_estimator(cfg: DictConfig) -> Estimator:
 def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
     """eval.py: one estimator on one benchmark; prints the table, writes results.json.
 
-    With ``compare=[names]`` it runs those estimators on ``compare_benchmarks`` instead,
-    on the same pairs, in one run (checkpoints from ``checkpoints={name: path}``).
+    With ``compare=[names]`` it runs those estimators on the same pairs of ``benchmark``
+    (or of each of ``compare_benchmarks`` when set), in one run (checkpoints from
+    ``checkpoints={name: path}``).
     """
     if cfg.get("compare"):
         checkpoints = dict(cfg.get("checkpoints") or {})
         if cfg.get("ckpt"):
             checkpoints.setdefault("learned", cfg.ckpt)
         _save_run_record(cfg, output_dir(cfg))
-        return compare(cfg.compare_benchmarks, cfg.compare, checkpoints,
+        benchmarks = cfg.get("compare_benchmarks") or [cfg.benchmark.name]
+        return compare(benchmarks, cfg.compare, checkpoints,
                        cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare", context=cfg)
 
     estimator = build_estimator(cfg.estimator)
     dataset = _benchmark_dataset(cfg.benchmark)
+    if hasattr(dataset, "prepare"):
+        dataset.prepare(cfg.benchmark.get("max_pairs"), progress=cfg.get("progress", True))
     result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
                       progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
     print("\n" + format_table([result]))

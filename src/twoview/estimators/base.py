@@ -45,7 +45,6 @@ _WARNED: set[tuple[str, str]] = set()
 ESTIMATORS: dict[str, Callable[..., Estimator]] = {}
 """Registry: estimator name -> factory (a class or a function) taking keyword overrides."""
 
-_NEEDS_CHECKPOINT: dict[str, bool] = {}
 """Registry: estimator name -> whether its factory loads a trained checkpoint (``ckpt``)."""
 
 
@@ -239,7 +238,6 @@ def register(name: str) -> Callable[[Callable[..., Estimator]], Callable[..., Es
         if name in ESTIMATORS and ESTIMATORS[name] is not factory:
             raise ValueError(f"estimator {name!r} is already registered")
         ESTIMATORS[name] = factory
-        _NEEDS_CHECKPOINT[name] = "ckpt" in inspect.signature(factory).parameters
         return factory
 
     return deco
@@ -252,7 +250,7 @@ def requires_checkpoint(name: str) -> bool:
         ValueError: unknown name (the message lists the valid names).
     """
     _check_name(name)
-    return _NEEDS_CHECKPOINT[name]
+    return "ckpt" in inspect.signature(ESTIMATORS[name]).parameters
 
 
 def _check_name(name: str) -> None:

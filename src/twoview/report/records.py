@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from twoview.estimators import available_estimators, requires_checkpoint
 from twoview.evaluation import PAIR_KEYS, SCHEMA_KEYS
 
 __all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_value", "is_bench_json",
@@ -30,10 +31,12 @@ ABLATION_VARS: dict[str, str] = {
 """Config keys labelled in the tables, and their short names."""
 
 CATEGORIES: dict[str, tuple[str, ...]] = {
-    "classic": ("ransac", "magsac", "magsac_px", "lsq", "ihls"),
-    "learned": ("learned", "dfe", "gradransac"),
+    "classic": ("ransac", "magsac", "magsac_px", "poselib", "lsq", "ihls"),
+    "learned": tuple(sorted((n for n in available_estimators() if requires_checkpoint(n)),
+                            key=lambda n: (n != "learned", n))),
 }
-"""Estimator names of each table category, in table order; others go under "other"."""
+"""Estimator names of each table category, in table order; others go under "other". The
+learned ones are the registered estimators built from a checkpoint."""
 
 _ORDER = [name for names in CATEGORIES.values() for name in names]
 
