@@ -180,15 +180,18 @@ class WeightNet(nn.Module):
         )
         self.out = nn.Conv1d(widths[-1], 1, kernel_size=1)
 
-    def forward(self, features: Tensor, mask: Tensor) -> Tensor:
-        """Predict one weight per match.
+    def logits(self, features: Tensor, mask: Tensor) -> Tensor:
+        """The pre-sigmoid output: what :meth:`forward` passes through the sigmoid.
+
+        Taking log(w / (1 - w)) of the weights instead would lose precision where the
+        sigmoid saturates.
 
         Args:
             features: (B, N, C) per-match features (values at padding are ignored).
             mask: (B, N) bool (or 0/1), True at valid matches.
 
         Returns:
-            (B, N) weights in (0, 1), exactly 0 at padded matches; dtype of the parameters.
+            (B, N) logits, exactly 0 at padded matches; dtype of the parameters.
         """
         _check_feature_mask(features, mask, "features", "(B, N, C)")
         if features.shape[-1] != self.in_channels:
@@ -202,4 +205,17 @@ class WeightNet(nn.Module):
         for block in self.blocks:
             x = block(x, m)
         logits = self.out(x)[:, 0]  # (B, N)
-        return torch.where(m, torch.sigmoid(logits), torch.zeros_like(logits))
+        return torch.where(m, logits, torch.zeros_like(logits))
+
+    def forward(self, features: Tensor, mask: Tensor) -> Tensor:
+        """Predict one weight per match: the sigmoid of :meth:`logits`.
+
+        Args:
+            features: (B, N, C) per-match features (values at padding are ignored).
+            mask: (B, N) bool (or 0/1), True at valid matches.
+
+        Returns:
+            (B, N) weights in (0, 1), exactly 0 at padded matches; dtype of the parameters.
+        """
+        logits = self.logits(features, mask)
+        return torch.where(mask != 0, torch.sigmoid(logits), torch.zeros_like(logits))

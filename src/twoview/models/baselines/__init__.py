@@ -1,6 +1,6 @@
 """Learned baselines as heads with the GeometryHead contract: DFE and ∇-RANSAC."""
 
-from twoview.models.baselines.dfe import DFEHead, masked_softmax, weightnet_logits
+from twoview.models.baselines.dfe import DFEHead, masked_softmax
 from twoview.models.baselines.gradransac import (
     ExpectedTwoViewLoss,
     GradRansacHead,
@@ -15,5 +15,4 @@ __all__ = [
     "gumbel_topk_khot",
     "masked_softmax",
     "msac_scores",
-    "weightnet_logits",
 ]

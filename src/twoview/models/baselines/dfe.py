@@ -24,39 +24,7 @@ from twoview.models.head import INIT_CHANNELS, REF_CHANNELS
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
-__all__ = ["DFEHead", "masked_softmax", "weightnet_logits"]
-
-
-def weightnet_logits(net: WeightNet, features: Tensor, mask: Tensor) -> Tensor:
-    """The pre-sigmoid output of a :class:`WeightNet` (its forward without the sigmoid).
-
-    Uses the net's own blocks and output layer, so the parameters (and checkpoints) are
-    exactly those of a WeightNet; computing log(w / (1 - w)) from the sigmoid instead would
-    lose precision where the sigmoid saturates.
-
-    Args:
-        net: the weight network.
-        features: (B, N, C) per-match features, C = ``net.in_channels``.
-        mask: (B, N) bool (or 0/1), True at valid matches.
-
-    Returns:
-        (B, N) logits, 0 at padded matches; dtype of the parameters.
-    """
-    if features.ndim != 3 or features.shape[-1] != net.in_channels:
-        raise ValueError(
-            f"features: expected shape (B, N, {net.in_channels}), got {tuple(features.shape)}"
-        )
-    if tuple(mask.shape) != tuple(features.shape[:2]):
-        raise ValueError(f"mask: expected shape {tuple(features.shape[:2])}, "
-                         f"got {tuple(mask.shape)}")
-    m = mask != 0
-    dtype = net.out.weight.dtype
-    x = torch.where(m[..., None], features.to(dtype), torch.zeros((), dtype=dtype))
-    x = x.transpose(1, 2)  # (B, C, N)
-    for block in net.blocks:
-        x = block(x, m)
-    logits = net.out(x)[:, 0]
-    return torch.where(m, logits, torch.zeros_like(logits))
+__all__ = ["DFEHead", "masked_softmax"]
 
 
 def masked_softmax(logits: Tensor, mask: Tensor) -> Tensor:
@@ -177,14 +145,14 @@ class DFEHead(nn.Module):
         base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
         count = m.sum(-1, keepdim=True).clamp_min(1).to(f64)
 
-        w = masked_softmax(weightnet_logits(self.g_init, base, m).to(f64), m)
+        w = masked_softmax(self.g_init.logits(base, m).to(f64), m)
         F = weighted_eight_point(x0d, x1d, w)
         F_list, weights = [F], [w]
         for _ in range(self.iterations):
             r = symmetric_epipolar_distance(x0d, x1d, F)
             r = torch.where(m, r.clamp_max(self.residual_clamp) / self.residual_clamp, zero)
             feats = torch.cat([base, r[..., None], (w * count)[..., None]], dim=-1)
-            w = masked_softmax(weightnet_logits(self.g_ref, feats, m).to(f64), m)
+            w = masked_softmax(self.g_ref.logits(feats, m).to(f64), m)
             F = weighted_eight_point(x0d, x1d, w)
             F_list.append(F)
             weights.append(w)

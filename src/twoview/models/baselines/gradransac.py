@@ -43,7 +43,6 @@ from twoview.geometry import (
 )
 from twoview.geometry.hypotheses import msac_cost
 from twoview.losses import TwoViewLoss
-from twoview.models.baselines.dfe import weightnet_logits
 from twoview.models.head import INIT_CHANNELS
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
@@ -165,7 +164,7 @@ class GradRansacHead(nn.Module):
                  else torch.zeros_like(tau, dtype=f64))
         base = torch.cat([c0, c1, tau_f], dim=-1)
         base = torch.where(m[..., None], base, zero)
-        return weightnet_logits(self.scorer, base, m).to(f64)
+        return self.scorer.logits(base, m).to(f64)
 
     def forward(
         self,
