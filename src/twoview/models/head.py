@@ -31,7 +31,10 @@ from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 from twoview.ops import EpipolarRows
 
-__all__ = ["GeometryHead", "INIT_CHANNELS", "REF_CHANNELS"]
+__all__ = [
+    "GeometryHead", "INIT_CHANNELS", "REF_CHANNELS", "check_matches", "hartley_features",
+    "match_features",
+]
 
 INIT_CHANNELS = 8
 """Input channels of g_init: frame coordinates (x0, y0, x1, y1) and tau (4)."""
@@ -54,6 +57,70 @@ def _unit_frobenius(M: Tensor) -> Tensor:
 def _apply_h(T: Tensor, x: Tensor) -> Tensor:
     """Apply an affine (B, 3, 3) transform (last row 0 0 1) to (B, N, 2) points."""
     return x @ T[:, :2, :2].mT + T[:, None, :2, 2]
+
+
+def check_matches(x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, min_n: int = 8) -> None:
+    """Guard the match inputs of the head contract.
+
+    Args:
+        x0: (B, N, 2) with N >= ``min_n``.
+        x1: (B, N, 2).
+        tau: (B, N, 4).
+        mask: (B, N).
+
+    Raises:
+        ValueError: a non-tensor or a wrong shape, naming the input.
+    """
+    for name, t in (("x0", x0), ("x1", x1), ("tau", tau), ("mask", mask)):
+        if not isinstance(t, Tensor):
+            raise ValueError(f"{name}: expected a tensor, got {type(t).__name__}")
+    if x0.ndim != 3 or x0.shape[-1] != 2 or x0.shape[1] < min_n:
+        raise ValueError(f"x0: expected shape (B, N>={min_n}, 2), got {tuple(x0.shape)}")
+    b, n = x0.shape[:2]
+    expected = {"x1": (x1, (b, n, 2)), "tau": (tau, (b, n, 4)), "mask": (mask, (b, n))}
+    for name, (t, shape) in expected.items():
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+
+
+def match_features(c0: Tensor, c1: Tensor, tau: Tensor, mask: Tensor, use_tau: bool) -> Tensor:
+    """The g_init input [c0, c1, tau] of each match, float64, exactly 0 at padding.
+
+    Args:
+        c0, c1: (B, N, 2) working-frame coordinates.
+        tau: (B, N, 4) side features; all zeros when not ``use_tau`` (the "no side
+            features" ablation keeps the channels).
+        mask: (B, N) bool (or 0/1), True at valid matches.
+        use_tau: feed tau.
+
+    Returns:
+        (B, N, INIT_CHANNELS) features.
+    """
+    f64 = torch.float64
+    m = (mask != 0)[..., None]
+    zero = torch.zeros((), dtype=f64, device=c0.device)
+    tau_f = torch.where(m, tau.to(f64), zero) if use_tau else torch.zeros_like(tau, dtype=f64)
+    return torch.where(m, torch.cat([c0.to(f64), c1.to(f64), tau_f], dim=-1), zero)
+
+
+def hartley_features(x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, use_tau: bool) -> Tensor:
+    """:func:`match_features` of the pixel matches Hartley-normalised over the valid ones.
+
+    Args:
+        x0, x1: (B, N, 2) pixel matches (values at padding are ignored).
+        tau: (B, N, 4) side features.
+        mask: (B, N) bool (or 0/1), True at valid matches.
+        use_tau: feed tau (zeros otherwise).
+
+    Returns:
+        (B, N, INIT_CHANNELS) float64 features, 0 at padding.
+    """
+    f64 = torch.float64
+    m = mask != 0
+    zero = torch.zeros((), dtype=f64, device=x0.device)
+    c0, _ = normalize_points(torch.where(m[..., None], x0.to(f64), zero), m.to(f64))
+    c1, _ = normalize_points(torch.where(m[..., None], x1.to(f64), zero), m.to(f64))
+    return match_features(c0, c1, tau, m, use_tau)
 
 
 class GeometryHead(nn.Module):
@@ -148,16 +215,8 @@ class GeometryHead(nn.Module):
         K0: Tensor | None,
         K1: Tensor | None,
     ) -> None:
-        for name, t in (("x0", x0), ("x1", x1), ("tau", tau), ("mask", mask)):
-            if not isinstance(t, Tensor):
-                raise ValueError(f"{name}: expected a tensor, got {type(t).__name__}")
-        if x0.ndim != 3 or x0.shape[-1] != 2 or x0.shape[1] < 8:
-            raise ValueError(f"x0: expected shape (B, N>=8, 2), got {tuple(x0.shape)}")
-        b, n = x0.shape[:2]
-        expected = {"x1": (x1, (b, n, 2)), "tau": (tau, (b, n, 4)), "mask": (mask, (b, n))}
-        for name, (t, shape) in expected.items():
-            if tuple(t.shape) != shape:
-                raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        check_matches(x0, x1, tau, mask)
+        b = x0.shape[0]
         if self.mode == "essential":
             for name, K in (("K0", K0), ("K1", K1)):
                 if K is None:
@@ -233,11 +292,7 @@ class GeometryHead(nn.Module):
         c0, c1, T0, T1 = self._frame(x0d, x1d, w, K0, K1)
         c0 = torch.where(m[..., None], c0, zero)
         c1 = torch.where(m[..., None], c1, zero)
-        if self.use_tau:
-            tau_f = torch.where(m[..., None], tau.to(f64), zero)
-        else:  # the "no side features" ablation: same channels, all zero
-            tau_f = torch.zeros_like(tau, dtype=f64)
-        base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
+        base = match_features(c0, c1, tau, m, self.use_tau)  # (B, N, 8)
 
         gamma = self.g_init(base, m).to(f64) * w
         if self.init is None:

@@ -19,8 +19,8 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from twoview.geometry import normalize_points, symmetric_epipolar_distance, weighted_eight_point
-from twoview.models.head import INIT_CHANNELS, REF_CHANNELS
+from twoview.geometry import symmetric_epipolar_distance, weighted_eight_point
+from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, check_matches, hartley_features
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
@@ -124,25 +124,14 @@ class DFEHead(nn.Module):
             where F_m is non-finite; ``"converged"``: (B,) bool, every F_m finite.
         """
         f64 = torch.float64
-        b, n = x0.shape[:2]
-        if x0.ndim != 3 or x0.shape[-1] != 2 or n < 8:
-            raise ValueError(f"x0: expected shape (B, N>=8, 2), got {tuple(x0.shape)}")
-        for name, t, shape in (("x1", x1, (b, n, 2)), ("tau", tau, (b, n, 4)),
-                               ("mask", mask, (b, n))):
-            if tuple(t.shape) != shape:
-                raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        check_matches(x0, x1, tau, mask)
+        b = x0.shape[0]
         check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         m = mask != 0
         zero = torch.zeros((), dtype=f64, device=x0.device)
         x0d = torch.where(m[..., None], x0.to(f64), zero)
         x1d = torch.where(m[..., None], x1.to(f64), zero)
-        c0, _ = normalize_points(x0d, m.to(f64))
-        c1, _ = normalize_points(x1d, m.to(f64))
-        c0 = torch.where(m[..., None], c0, zero)
-        c1 = torch.where(m[..., None], c1, zero)
-        tau_f = (torch.where(m[..., None], tau.to(f64), zero) if self.use_tau
-                 else torch.zeros_like(tau, dtype=f64))
-        base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
+        base = hartley_features(x0d, x1d, tau, m, self.use_tau)  # (B, N, 8)
         count = m.sum(-1, keepdim=True).clamp_min(1).to(f64)
 
         w = masked_softmax(self.g_init.logits(base, m).to(f64), m)

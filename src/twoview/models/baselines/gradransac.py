@@ -35,15 +35,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from twoview.geometry import (
-    fundamental_from_essential,
-    normalize_points,
-    skew,
-    weighted_eight_point,
-)
+from twoview.geometry import fundamental_from_essential, skew, weighted_eight_point
 from twoview.geometry.hypotheses import msac_cost
 from twoview.losses import TwoViewLoss
-from twoview.models.head import INIT_CHANNELS
+from twoview.models.head import INIT_CHANNELS, check_matches, hartley_features
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
@@ -155,16 +150,9 @@ class GradRansacHead(nn.Module):
         Returns:
             (B, N) float64 logits, 0 at padding (higher = more likely an inlier).
         """
-        f64 = torch.float64
         m = mask != 0
-        zero = torch.zeros((), dtype=f64, device=x0.device)
-        c0, _ = normalize_points(torch.where(m[..., None], x0.to(f64), zero), m.to(f64))
-        c1, _ = normalize_points(torch.where(m[..., None], x1.to(f64), zero), m.to(f64))
-        tau_f = (torch.where(m[..., None], tau.to(f64), zero) if self.use_tau
-                 else torch.zeros_like(tau, dtype=f64))
-        base = torch.cat([c0, c1, tau_f], dim=-1)
-        base = torch.where(m[..., None], base, zero)
-        return self.scorer.logits(base, m).to(f64)
+        base = hartley_features(x0, x1, tau, m, self.use_tau)
+        return self.scorer.logits(base, m).to(torch.float64)
 
     def forward(
         self,
@@ -196,14 +184,8 @@ class GradRansacHead(nn.Module):
             (B, H-1) zeros; ``"degenerate"``: (B, H-1) bool, non-finite hypotheses
             F[1:]; ``"converged"``: (B,) bool, every hypothesis finite.
         """
+        check_matches(x0, x1, tau, mask, self.sample_size)
         b, n = x0.shape[:2]
-        if x0.ndim != 3 or x0.shape[-1] != 2 or n < self.sample_size:
-            raise ValueError(f"x0: expected shape (B, N>={self.sample_size}, 2), "
-                             f"got {tuple(x0.shape)}")
-        for name, t, shape in (("x1", x1, (b, n, 2)), ("tau", tau, (b, n, 4)),
-                               ("mask", mask, (b, n))):
-            if tuple(t.shape) != shape:
-                raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
         check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         f64 = torch.float64
         h, k = self.num_hypotheses, self.sample_size
