@@ -67,7 +67,20 @@ class SplitLoaders(L.LightningDataModule):
 
 class PoseAUCLogging(L.LightningModule):
     """Logs ``{stage}/auc@{5,10,20}`` of ``self.val_auc`` / ``self.test_auc`` (PoseAUC, DDP
-    deduplicated) at the end of each validation / test epoch, then resets them."""
+    deduplicated) at the end of each validation / test epoch, then resets them.
+
+    Validation and test steps both run the subclass's ``_eval_step(batch, stage, metric)``,
+    which updates ``metric`` (``self.val_auc`` or ``self.test_auc``).
+    """
+
+    def _eval_step(self, batch: dict[str, Any], stage: str, metric: Any) -> None:
+        raise NotImplementedError(f"{type(self).__name__}: _eval_step is not implemented")
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, "val", self.val_auc)
+
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, "test", self.test_auc)
 
     def _log_auc(self, stage: str, metric: Any) -> None:
         for key, value in metric.compute().items():

@@ -188,12 +188,6 @@ class EndToEndModule(PoseAUCLogging):
         err_R, err_t = self.pose_errors(batch, matches, out)
         metric.update(err_R, err_t, list(batch["pair_id"]))
 
-    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        self._eval_step(batch, "val", self.val_auc)
-
-    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        self._eval_step(batch, "test", self.test_auc)
-
     def configure_optimizers(self) -> dict[str, Any]:
         params = [p for p in self.parameters() if p.requires_grad]
         return optimizer_with_warmup(params, "adam", self.hparams.lr, self.hparams.weight_decay,

@@ -88,12 +88,6 @@ class GeometryHeadModule(PoseAUCLogging):
         err_R, err_t = self.pose_errors(batch, out)
         metric.update(err_R, err_t, list(batch["pair_id"]))
 
-    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        self._eval_step(batch, "val", self.val_auc)
-
-    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        self._eval_step(batch, "test", self.test_auc)
-
     def configure_optimizers(self) -> dict[str, Any]:
         return optimizer_with_warmup(self.parameters(), "adam", self.hparams.lr,
                                      self.hparams.weight_decay, self.hparams.warmup_steps)
