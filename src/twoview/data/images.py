@@ -28,6 +28,7 @@ __all__ = [
     "missing_data_error",
     "pad_bottom_right",
     "read_gray",
+    "read_image",
     "resize_depth",
     "resize_gray",
     "resized_wh",
@@ -82,23 +83,30 @@ def check_file(path: Path, what: str) -> Path:
     return path
 
 
-def read_gray(path: str | Path) -> np.ndarray:
-    """Read an image file as grayscale.
+def read_image(path: str | Path, flags: int, what: str) -> np.ndarray:
+    """Read an image file with ``cv2.imread(path, flags)``.
 
     Args:
         path: image file (any format OpenCV reads).
+        flags: OpenCV imread flags, e.g. ``cv2.IMREAD_GRAYSCALE``.
+        what: what the file is, for the error message.
 
     Returns:
-        (H, W) uint8 array.
+        The array OpenCV returns, e.g. (H, W) uint8 for grayscale.
 
     Raises:
         FileNotFoundError: when the file is absent or unreadable.
     """
     path = Path(path)
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+    image = cv2.imread(str(path), flags) if path.is_file() else None
     if image is None:
-        raise missing_data_error(path, "image")
+        raise missing_data_error(path, what)
     return image
+
+
+def read_gray(path: str | Path) -> np.ndarray:
+    """Read an image file as (H, W) uint8 grayscale; see :func:`read_image`."""
+    return read_image(path, cv2.IMREAD_GRAYSCALE, "image")
 
 
 def resize_gray(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:

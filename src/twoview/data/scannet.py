@@ -34,8 +34,8 @@ from torch.utils.data import Dataset
 from twoview.data.images import (
     check_file,
     image_to_tensor,
-    missing_data_error,
     read_gray,
+    read_image,
     resize_depth,
     resize_gray,
     resolve_root,
@@ -89,10 +89,7 @@ def read_scannet_depth(path: str | Path) -> np.ndarray:
     Raises:
         FileNotFoundError: when the file is absent or unreadable.
     """
-    path = Path(path)
-    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
-    if depth is None:
-        raise missing_data_error(path, "ScanNet depth")
+    depth = read_image(path, cv2.IMREAD_UNCHANGED, "ScanNet depth")
     return depth.astype(np.float32) / 1000.0
 
 
