@@ -32,6 +32,7 @@ __all__ = [
     "resize_depth",
     "resize_gray",
     "resized_wh",
+    "resolve_benchmark_dirs",
     "resolve_root",
     "scale_intrinsics",
 ]
@@ -107,6 +108,18 @@ def read_image(path: str | Path, flags: int, what: str) -> np.ndarray:
 def read_gray(path: str | Path) -> np.ndarray:
     """Read an image file as (H, W) uint8 grayscale; see :func:`read_image`."""
     return read_image(path, cv2.IMREAD_GRAYSCALE, "image")
+
+
+def resolve_benchmark_dirs(
+    root: str | Path | None, index: str | Path | None, name: str
+) -> tuple[Path, Path]:
+    """The (root, index) folders of a test benchmark; the index defaults to the root.
+
+    Raises:
+        FileNotFoundError: when ``root`` is None or not a directory.
+    """
+    root_dir = resolve_root(root, f"{name} dataset root")
+    return root_dir, root_dir if index is None else Path(index).expanduser()
 
 
 def resize_gray(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:

@@ -39,6 +39,7 @@ from twoview.data.images import (
     resize_depth,
     resize_gray,
     resized_wh,
+    resolve_benchmark_dirs,
     resolve_root,
     scale_intrinsics,
 )
@@ -276,8 +277,7 @@ class MegaDepth1500(MegaDepthDataset):
         divisible_by: int = 8,
         name: str = "megadepth1500",
     ) -> None:
-        root_dir = resolve_root(root, f"{name} dataset root")
-        index_dir = root_dir if index is None else Path(index).expanduser()
+        root_dir, index_dir = resolve_benchmark_dirs(root, index, name)
         listed = index_dir / list_file
         if not listed.is_file():
             raise missing_data_error(listed, "MegaDepth-1500 list file")

@@ -38,6 +38,7 @@ from twoview.data.images import (
     read_image,
     resize_depth,
     resize_gray,
+    resolve_benchmark_dirs,
     resolve_root,
     scale_intrinsics,
 )
@@ -297,8 +298,7 @@ class ScanNet1500(ScanNetDataset):
         image_size: Sequence[int] = INTRINSICS_SIZE,
         name: str = "scannet1500",
     ) -> None:
-        root_dir = resolve_root(root, f"{name} dataset root")
-        index_dir = root_dir if index is None else Path(index).expanduser()
+        root_dir, index_dir = resolve_benchmark_dirs(root, index, name)
         super().__init__(root_dir, index_dir / "test.npz", index_dir / "intrinsics.npz",
                          mode="test", image_dir="scannet_test_1500", image_size=image_size,
                          load_depth=False, name=name)
