@@ -16,7 +16,7 @@ Two row sets, one interface (``residual`` r / sqrt(eps) of the batch's eps, ``gr
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -27,6 +27,18 @@ _SYM = [[_PAIRS.index((min(i, k), max(i, k))) for k in range(3)] for i in range(
 # Gamma[3i + j, 3k + l] = G6[sym(i, k), sym(j, l)], flattened row-major
 _SCATTER = [6 * _SYM[i][k] + _SYM[j][l]
             for i in range(3) for j in range(3) for k in range(3) for l in range(3)]
+
+
+def _check_floating(what: str, x: Any, fits: bool, shape: str, verb: str) -> None:
+    """ValueError naming ``what`` unless ``x`` is a finite floating-point tensor and ``fits``
+    (its shape is ``shape``); ``verb`` agrees with ``what`` ("contains" / "contain")."""
+    if not fits:
+        got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+        raise ValueError(f"{what} must have shape {shape}, got {got}")
+    if not x.is_floating_point():
+        raise ValueError(f"{what} must be floating point, got {x.dtype}")
+    if not all_finite(x):
+        raise ValueError(f"{what} {verb} non-finite values (NaN or inf)")
 
 
 class EpipolarRows(NamedTuple):
@@ -50,26 +62,17 @@ class EpipolarRows(NamedTuple):
         shapes or dtypes or non-finite entries."""
         x0, x1, weights = self
         for label, x in (("x0", x0), ("x1", x1)):
-            if not isinstance(x, Tensor) or x.ndim != 3 or x.shape[-1] != 2:
-                shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-                raise ValueError(f"{name}: {label} must have shape (B, N, 2), got {shape}")
-            if not x.is_floating_point():
-                raise ValueError(f"{name}: {label} must be floating point, got {x.dtype}")
-            if not all_finite(x):
-                raise ValueError(f"{name}: {label} contains non-finite values (NaN or inf)")
+            fits = isinstance(x, Tensor) and x.ndim == 3 and x.shape[-1] == 2
+            _check_floating(f"{name}: {label}", x, fits, "(B, N, 2)", "contains")
         if x0.shape != x1.shape:
             raise ValueError(f"{name}: x0 and x1 must have the same shape, got "
                              f"{tuple(x0.shape)} and {tuple(x1.shape)}")
         batch, n = x0.shape[:2]
         if weights is None:
             weights = torch.ones(batch, n, dtype=x0.dtype, device=x0.device)
-        elif not isinstance(weights, Tensor) or weights.shape != (batch, n):
-            shape = tuple(weights.shape) if isinstance(weights, Tensor) else type(weights).__name__
-            raise ValueError(f"{name}: weights must have shape {(batch, n)}, got {shape}")
-        elif not weights.is_floating_point():
-            raise ValueError(f"{name}: weights must be floating point, got {weights.dtype}")
-        elif not all_finite(weights):
-            raise ValueError(f"{name}: weights contain non-finite values (NaN or inf)")
+        else:
+            fits = isinstance(weights, Tensor) and weights.shape == (batch, n)
+            _check_floating(f"{name}: weights", weights, fits, str((batch, n)), "contain")
         return EpipolarRows(x0, x1, weights)
 
     @property
