@@ -34,10 +34,11 @@ from torch.utils.data import Dataset
 from twoview.data.images import (
     check_file,
     image_to_tensor,
-    missing_data_error,
     read_gray,
+    read_image,
     resize_depth,
     resize_gray,
+    resolve_benchmark_dirs,
     resolve_root,
     scale_intrinsics,
 )
@@ -89,10 +90,7 @@ def read_scannet_depth(path: str | Path) -> np.ndarray:
     Raises:
         FileNotFoundError: when the file is absent or unreadable.
     """
-    path = Path(path)
-    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
-    if depth is None:
-        raise missing_data_error(path, "ScanNet depth")
+    depth = read_image(path, cv2.IMREAD_UNCHANGED, "ScanNet depth")
     return depth.astype(np.float32) / 1000.0
 
 
@@ -300,8 +298,7 @@ class ScanNet1500(ScanNetDataset):
         image_size: Sequence[int] = INTRINSICS_SIZE,
         name: str = "scannet1500",
     ) -> None:
-        root_dir = resolve_root(root, f"{name} dataset root")
-        index_dir = root_dir if index is None else Path(index).expanduser()
+        root_dir, index_dir = resolve_benchmark_dirs(root, index, name)
         super().__init__(root_dir, index_dir / "test.npz", index_dir / "intrinsics.npz",
                          mode="test", image_dir="scannet_test_1500", image_size=image_size,
                          load_depth=False, name=name)
