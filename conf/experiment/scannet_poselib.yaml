@@ -1,0 +1,14 @@
+# @package _global_
+# Non-trainable row (not in the paper): PoseLib's LO-RANSAC on LoFTR matches, scannet1500, at
+# its validation-chosen threshold (conf/estimator/poselib.yaml).
+# Nothing to train: python eval.py experiment=scannet_poselib data.root=PATH data.index=PATH
+defaults:
+  - base/scannet
+  - override /estimator: poselib
+  - override /data: paths
+
+trainable: false
+final_eval:
+  benchmarks: [scannet1500]
+  estimators: [poselib]
+  max_pairs: null
