@@ -1,0 +1,48 @@
+"""Smoke tests: every script in benchmarks/ runs with --quick, prints its tables and writes
+its JSON, so none of them can rot unnoticed."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py")
+                 if "__main__" in p.read_text())
+
+
+def _quick(script: str, out: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, f"benchmarks/{script}", "--quick", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+
+
+def test_every_benchmark_script_has_a_smoke_test():
+    assert SCRIPTS == ["ihls.py", "train_step.py"], f"add a --quick test for {SCRIPTS}"
+
+
+def test_ihls_benchmark_quick(tmp_path):
+    out = tmp_path / "ihls.json"
+    proc = _quick("ihls.py", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for title in ("## Implicit vs unrolled", "## Throughput", "## Machine limit", "## Goals"):
+        assert title in proc.stdout
+    report = json.loads(out.read_text())
+    methods = {row["method"] for row in report["throughput"]}
+    assert {"IHLS dense Gram (LSQ start)", "IHLS structured Gram (LSQ start)"} <= methods
+    assert all(row["pairs_per_s"] > 0 for row in report["throughput"])
+
+
+def test_train_step_benchmark_quick(tmp_path):
+    out = tmp_path / "train_step.json"
+    proc = _quick("train_step.py", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "## Train step" in proc.stdout
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 3
+    assert all(row["step_ms"] > 0 for row in rows)
