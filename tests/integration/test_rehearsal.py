@@ -1,0 +1,206 @@
+"""Dress rehearsal of the paper rows: each MegaDepth / ScanNet row runs train.py, eval.py and
+the report end to end, on tiny data in the real on-disk formats (scripts/make_rehearsal_data.py).
+
+Each run uses the row's own experiment file; the only overrides are the data paths, the
+LoFTR checkpoint, a CPU trainer, two optimiser steps and smaller images. What this cannot
+show: accuracy on the real data and speed on GPUs (the weights are random, the data tiny).
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+import yaml
+
+from twoview.models.matchers import LoFTRMatcher
+
+ROOT = Path(__file__).resolve().parents[2]
+GENERATOR = ROOT / "scripts" / "make_rehearsal_data.py"
+DATASETS = ("megadepth", "scannet")
+METHODS = ("ransac", "magsac", "dfe", "gradransac", "ihls", "ihls_e2e")
+ROWS = [f"{d}_{m}" for d in DATASETS for m in METHODS]
+TRAINABLE = ("dfe", "gradransac", "ihls", "ihls_e2e")
+ESTIMATOR = {"ransac": "ransac", "magsac": "magsac", "dfe": "dfe", "gradransac": "gradransac",
+             "ihls": "learned", "ihls_e2e": "learned"}
+BENCHMARK = {"megadepth": "megadepth1500", "scannet": "scannet1500"}
+LOFTR = {"megadepth": "outdoor", "scannet": "indoor"}
+# the smaller images: MegaDepth's longer side (padded square), ScanNet's (H, W)
+TRAIN_SIZE = {"megadepth": ["data.train.image_size=160", "data.val.image_size=160"],
+              "scannet": ["data.train.image_size=[120,160]", "data.val.image_size=[120,160]"]}
+TEST_SIZE = {"megadepth": "benchmark.dataset.dataset.image_size=160",
+             "scannet": "benchmark.dataset.dataset.image_size=[120,160]"}
+TWO_STEPS = ["trainer.max_epochs=1", "++trainer.max_steps=2"]
+
+
+def _run(args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
+    env = dict(os.environ, WANDB_MODE="offline", HYDRA_FULL_ERROR="1")
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, text=True,
+                          capture_output=True, timeout=timeout)
+    assert proc.returncode == 0, f"{' '.join(args[:2])} failed:\n{proc.stderr[-4000:]}"
+    return proc
+
+
+@pytest.fixture(scope="session")
+def rehearsal_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The tiny datasets and LoFTR checkpoints, generated once per session."""
+    out = tmp_path_factory.mktemp("rehearsal_data")
+    _run([str(GENERATOR), str(out)])
+    return json.loads((out / "layout.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def trained(rehearsal_data: dict[str, Any], tmp_path_factory: pytest.TempPathFactory):
+    """``trained(row)``: the run dir of the row's train.py run (cached; e2e rows first train
+    their head row, whose checkpoint is their ``head_weights``)."""
+    cache: dict[str, Path] = {}
+
+    def get(row: str) -> Path:
+        if row not in cache:
+            extra = []
+            if row.endswith("_e2e"):
+                extra = [f"head_weights={get(row.removesuffix('_e2e')) / 'checkpoints' / 'last.ckpt'}"]
+            run_dir = tmp_path_factory.mktemp(f"train_{row}")
+            _train(row, rehearsal_data, run_dir, ["trainer=cpu", *extra])
+            cache[row] = run_dir
+        return cache[row]
+
+    return get
+
+
+def _dataset(row: str) -> tuple[str, str]:
+    dataset, _, method = row.partition("_")
+    return dataset, method
+
+
+def _train(row: str, data: dict[str, Any], run_dir: Path, extra: list[str],
+           launcher: list[str] | None = None) -> None:
+    dataset, _ = _dataset(row)
+    d = data[dataset]
+    where = [f"hydra.run.dir={run_dir}"] if launcher is None else launcher
+    _run(["train.py", *(["-m"] if launcher else []), f"experiment={row}",
+          f"data.root={d['train_root']}", f"data.index={d['train_index']}",
+          f"loftr_weights={data['loftr'][LOFTR[dataset]]}", *TRAIN_SIZE[dataset],
+          *TWO_STEPS, *extra, *where])
+
+
+def _eval(row: str, data: dict[str, Any], out: Path, ckpt: Path | None) -> dict[str, Any]:
+    dataset, method = _dataset(row)
+    d = data[dataset]
+    args = ["eval.py", f"experiment={row}", f"data.root={d['test_root']}",
+            f"data.index={d['test_index']}", TEST_SIZE[dataset], "progress=false",
+            f"hydra.run.dir={out}"]
+    if method != "ihls_e2e":  # the e2e rows take the matcher from their own checkpoint
+        args.append(f"loftr_weights={data['loftr'][LOFTR[dataset]]}")
+    if ckpt is not None:
+        args.append(f"ckpt={ckpt}")
+    _run(args)
+    return json.loads((out / "results.json").read_text())
+
+
+def _report_has(run_dir: Path, benchmark: str, estimator: str) -> None:
+    _run(["-m", "twoview.report", str(run_dir)])
+    table = (run_dir / "report" / "results.md").read_text()
+    assert benchmark in table and estimator in table, table
+
+
+def _check_e2e_matcher(eval_dir: Path, ckpt: Path, official: str, config: str) -> None:
+    """eval.py built its matcher from the e2e checkpoint, whose matcher moved in training."""
+    cfg = yaml.safe_load((eval_dir / "config_resolved.yaml").read_text())
+    assert cfg["matcher"]["weights"] == str(ckpt)
+    matcher = LoFTRMatcher(config, weights=cfg["matcher"]["weights"])
+    trained = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
+    start = torch.load(official, map_location="cpu", weights_only=True)["state_dict"]
+    own = matcher.loftr.state_dict()
+    assert all(torch.equal(own[k.removeprefix("matcher.loftr.")], v)
+               for k, v in trained.items() if k.startswith("matcher.loftr."))
+    assert any(not torch.equal(own[k.removeprefix("matcher.")], v) for k, v in start.items()
+               if v.is_floating_point())
+
+
+def test_rows_are_the_paper_rows() -> None:
+    names = {p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml")}
+    assert set(ROWS) <= names and len(ROWS) == 12
+
+
+def test_slurm_local_differs_from_slurm_only_in_cluster_settings() -> None:
+    folder = ROOT / "conf" / "hydra" / "launcher"
+    slurm = yaml.safe_load((folder / "slurm.yaml").read_text())
+    local = yaml.safe_load((folder / "slurm_local.yaml").read_text())
+    cluster = {"partition", "account", "qos", "constraint", "nodes", "gpus_per_node",
+               "tasks_per_node", "cpus_per_task", "mem_gb", "signal_delay_s",
+               "max_num_timeout", "array_parallelism", "setup"}
+    assert slurm.pop("defaults") == ["submitit_slurm"]
+    assert local.pop("defaults") == ["submitit_local"]
+    assert set(local) - set(slurm) == set()
+    assert set(slurm) - set(local) <= cluster
+    assert {k: v for k, v in slurm.items() if k not in cluster} \
+        == {k: v for k, v in local.items() if k not in cluster}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("row", ROWS)
+def test_rehearsal_row(row: str, rehearsal_data: dict[str, Any], trained,
+                       tmp_path: Path) -> None:
+    dataset, method = _dataset(row)
+    n_test = rehearsal_data["pairs"]["test"]
+    ckpt = None
+    if method in TRAINABLE:
+        run_dir = trained(row)
+        ckpt = run_dir / "checkpoints" / "last.ckpt"
+        assert ckpt.is_file()
+    result = _eval(row, rehearsal_data, tmp_path / "eval", ckpt)
+    assert result["n_pairs"] == n_test
+    assert result["benchmark"] == BENCHMARK[dataset]
+    assert result["estimator"] == ESTIMATOR[method]
+    _report_has(tmp_path / "eval", BENCHMARK[dataset], ESTIMATOR[method])
+    if method == "ihls_e2e":
+        _check_e2e_matcher(tmp_path / "eval", ckpt, rehearsal_data["loftr"][LOFTR[dataset]],
+                           LOFTR[dataset])
+
+
+def _val_pair_counts(run_dir: Path) -> list[float]:
+    rows = list(csv.DictReader((run_dir / "csv" / "version_0" / "metrics.csv").open()))
+    return [float(r["val/n_pairs"]) for r in rows if r.get("val/n_pairs")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("row", ["megadepth_ihls", "scannet_ihls_e2e"])
+def test_rehearsal_ddp_sim(row: str, rehearsal_data: dict[str, Any], trained,
+                           tmp_path: Path) -> None:
+    """2 gloo processes: the padded DistributedSampler must not count a val pair twice."""
+    extra = ["trainer=ddp_sim", "data.batch_size=1"]
+    if row.endswith("_e2e"):
+        head = trained(row.removesuffix("_e2e")) / "checkpoints" / "last.ckpt"
+        extra.append(f"head_weights={head}")
+    run_dir = tmp_path / "train"
+    _train(row, rehearsal_data, run_dir, extra)
+    ckpt = run_dir / "checkpoints" / "last.ckpt"
+    assert ckpt.is_file()
+    assert _val_pair_counts(run_dir) == [float(rehearsal_data["pairs"]["val"])]
+    result = _eval(row, rehearsal_data, tmp_path / "eval", ckpt)
+    assert result["n_pairs"] == rehearsal_data["pairs"]["test"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+                    reason="hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
+def test_rehearsal_submitit_local(rehearsal_data: dict[str, Any], tmp_path: Path) -> None:
+    """One row through Hydra's submitit launcher in its local mode (-m, a pickled job)."""
+    row = "megadepth_dfe"
+    sweep = tmp_path / "sweep"
+    _train(row, rehearsal_data, sweep, ["trainer=cpu"],
+           launcher=["hydra/launcher=slurm_local", f"hydra.sweep.dir={sweep}"])
+    job = sweep / "0"
+    assert (job / "checkpoints" / "last.ckpt").is_file()
+    assert list((sweep / ".submitit").glob("*/*_result.pkl"))
+    result = _eval(row, rehearsal_data, tmp_path / "eval", job / "checkpoints" / "last.ckpt")
+    assert result["n_pairs"] == rehearsal_data["pairs"]["test"]
