@@ -21,6 +21,8 @@ import pytest
 import torch
 import yaml
 
+from twoview.data import MegaDepthDataset, ScanNetDataset
+from twoview.data.depth_matches import gt_matches
 from twoview.models.matchers import LoFTRMatcher
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -67,7 +69,8 @@ def trained(rehearsal_data: dict[str, Any], tmp_path_factory: pytest.TempPathFac
         if row not in cache:
             extra = []
             if row.endswith("_e2e"):
-                extra = [f"head_weights={get(row.removesuffix('_e2e')) / 'checkpoints' / 'last.ckpt'}"]
+                head = get(row.removesuffix("_e2e")) / "checkpoints" / "last.ckpt"
+                extra = [f"head_weights={head}"]
             run_dir = tmp_path_factory.mktemp(f"train_{row}")
             _train(row, rehearsal_data, run_dir, ["trainer=cpu", *extra])
             cache[row] = run_dir
@@ -177,7 +180,7 @@ def _val_pair_counts(run_dir: Path) -> list[float]:
 def test_rehearsal_ddp_sim(row: str, rehearsal_data: dict[str, Any], trained,
                            tmp_path: Path) -> None:
     """2 gloo processes: the padded DistributedSampler must not count a val pair twice."""
-    extra = ["trainer=ddp_sim", "data.batch_size=1"]
+    extra = ["trainer=ddp_sim"]
     if row.endswith("_e2e"):
         head = trained(row.removesuffix("_e2e")) / "checkpoints" / "last.ckpt"
         extra.append(f"head_weights={head}")
@@ -204,3 +207,41 @@ def test_rehearsal_submitit_local(rehearsal_data: dict[str, Any], tmp_path: Path
     assert list((sweep / ".submitit").glob("*/*_result.pkl"))
     result = _eval(row, rehearsal_data, tmp_path / "eval", job / "checkpoints" / "last.ckpt")
     assert result["n_pairs"] == rehearsal_data["pairs"]["test"]
+
+
+def _photometric_error(item: dict[str, Any], x0: torch.Tensor, x1: torch.Tensor) -> float:
+    """Mean |I1(x1) - I0(x0)| at ground-truth matches (grey levels in [0, 1])."""
+    def sample(image: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+        h, w = image.shape[-2:]
+        grid = torch.stack([2 * xy[:, 0] / (w - 1) - 1, 2 * xy[:, 1] / (h - 1) - 1], -1)
+        return torch.nn.functional.grid_sample(image[None].float(), grid[None, None].float(),
+                                               align_corners=True).ravel()
+    return float((sample(item["image1"], x1) - sample(item["image0"], x0)).abs().mean())
+
+
+@pytest.mark.slow
+def test_rehearsal_data_geometry_is_consistent(rehearsal_data: dict[str, Any]) -> None:
+    """Through the real loaders: depth, K and pose warp image 0 onto image 1."""
+    md, sn = rehearsal_data["megadepth"], rehearsal_data["scannet"]
+    sets = [MegaDepthDataset.from_list(
+                md["train_root"], f"{md['train_index']}/scene_info_0.1_0.7",
+                f"{md['train_index']}/trainvaltest_list/train_list.txt", image_size=160,
+                load_depth=True),
+            ScanNetDataset.from_list(
+                sn["train_root"], f"{sn['train_index']}/scene_data/train",
+                f"{sn['train_index']}/scene_data/train_list/scannet_all.txt",
+                f"{sn['train_index']}/intrinsics.npz", image_size=(120, 160))]
+    for ds in sets:
+        assert len(ds) == rehearsal_data["pairs"]["train"]
+        for item in ds:
+            x0, x1 = gt_matches(item, num=256, depth_tol=0.05)
+            assert len(x0) > 64, item["pair_id"]
+            assert _photometric_error(item, x0, x1) < 0.08, item["pair_id"]
+            # a wrong pose (the inverse) does not explain the depth
+            wrong = dict(item, T_0to1=item["T_1to0"])
+            assert len(gt_matches(wrong, num=256, depth_tol=0.05)[0]) < len(x0) / 2
+
+
+def test_missing_loftr_weights_name_the_path(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="LoFTR weights not found: .*outdoor_ds.ckpt"):
+        LoFTRMatcher("outdoor", weights=tmp_path / "outdoor_ds.ckpt")

@@ -188,10 +188,13 @@ class LoFTRMatcher(Matcher, nn.Module):
                 kornia ``LoFTR.state_dict()`` (see :func:`convert_state_dict`).
 
         Raises:
+            FileNotFoundError: when ``path`` is not a file (the message names it).
             ValueError: when the file is not a weights-only pickle, is not a state dict, or
                 its keys (or shapes) do not match the model; the message lists the missing
                 and unexpected keys.
         """
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"LoFTR weights not found: {path}")
         try:
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
         except pickle.UnpicklingError as exc:
