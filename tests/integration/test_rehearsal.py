@@ -12,11 +12,15 @@ import csv
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+import cv2
+import h5py
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -245,3 +249,30 @@ def test_rehearsal_data_geometry_is_consistent(rehearsal_data: dict[str, Any]) -
 def test_missing_loftr_weights_name_the_path(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="LoFTR weights not found: .*outdoor_ds.ckpt"):
         LoFTRMatcher("outdoor", weights=tmp_path / "outdoor_ds.ckpt")
+
+
+@pytest.mark.slow
+def test_depth_of_the_wrong_shape_names_the_file(rehearsal_data: dict[str, Any],
+                                                 tmp_path: Path) -> None:
+    md, sn = rehearsal_data["megadepth"], rehearsal_data["scannet"]
+    root = tmp_path / "md"
+    shutil.copytree(md["train_root"], root)
+    depth = next(root.rglob("*.h5"))
+    with h5py.File(depth, "w") as f:  # transposed
+        f.create_dataset("depth", data=np.ones(rehearsal_data["render_hw"][::-1], np.float32))
+    ds = MegaDepthDataset.from_list(
+        root, f"{md['train_index']}/scene_info_0.1_0.7",
+        f"{md['train_index']}/trainvaltest_list/train_list.txt", image_size=160,
+        load_depth=True)
+    with pytest.raises(ValueError, match=f"{depth.name}: depth is 160x120, its image is 120x160"):
+        [ds[i] for i in range(len(ds))]
+    root = tmp_path / "sn"
+    shutil.copytree(sn["train_root"], root)
+    depth = next(root.rglob("depth/*.png"))
+    cv2.imwrite(str(depth), np.ones(rehearsal_data["render_hw"][::-1], np.uint16))
+    ds = ScanNetDataset.from_list(
+        root, f"{sn['train_index']}/scene_data/train",
+        f"{sn['train_index']}/scene_data/train_list/scannet_all.txt",
+        f"{sn['train_index']}/intrinsics.npz", image_size=(120, 160))
+    with pytest.raises(ValueError, match=f"{depth.name}: depth is 160x120"):
+        [ds[i] for i in range(len(ds))]

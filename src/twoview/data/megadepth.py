@@ -173,8 +173,12 @@ class MegaDepthDataset(Dataset):
         out["K"] = torch.as_tensor(K, dtype=torch.float32)
         depth = None
         if self.load_depth:
-            depth = resize_depth(read_megadepth_depth(self.root / str(info["depth_paths"][i])),
-                                 (w, h))
+            depth_path = self.root / str(info["depth_paths"][i])
+            depth = read_megadepth_depth(depth_path)
+            if depth.shape != (h0, w0):
+                raise ValueError(f"{depth_path}: depth is {depth.shape[0]}x{depth.shape[1]}, "
+                                 f"its image is {h0}x{w0} (H x W); they must match")
+            depth = resize_depth(depth, (w, h))
         if self.pad:
             side = self.image_size
             image, mask = pad_bottom_right(image, (side, side))

@@ -210,9 +210,15 @@ class ScanNetDataset(Dataset):
         scale = np.array([w0 / w, h0 / h], dtype=np.float32)
         return image_to_tensor(resize_gray(image, (w, h))), scale
 
-    def _depth(self, folder: Path, frame: int) -> torch.Tensor:
-        depth = read_scannet_depth(folder / "depth" / f"{frame}.png")
+    def _depth(self, folder: Path, frame: int, scale: np.ndarray) -> torch.Tensor:
+        path = folder / "depth" / f"{frame}.png"
+        depth = read_scannet_depth(path)
         h, w = self.image_size
+        # the export's depth is 640x480 and its colour 1296x968: the same aspect, not size
+        color_hw = (round(float(scale[1]) * h), round(float(scale[0]) * w))
+        if abs(depth.shape[1] * color_hw[0] / (depth.shape[0] * color_hw[1]) - 1.0) > 0.02:
+            raise ValueError(f"{path}: depth is {depth.shape[0]}x{depth.shape[1]} (H x W), "
+                             f"not the aspect of its colour image {color_hw[0]}x{color_hw[1]}")
         return torch.from_numpy(resize_depth(depth, (w, h)))
 
     def _relative_pose(self, row: int, folder: Path, f0: int, f1: int) -> np.ndarray:
@@ -249,8 +255,8 @@ class ScanNetDataset(Dataset):
             "pair_id": f"{scene_key(scene, sub)}_{f0}_{f1}",
         }
         if self.load_depth:
-            item["depth0"] = self._depth(folder, f0)
-            item["depth1"] = self._depth(folder, f1)
+            item["depth0"] = self._depth(folder, f0, scale0)
+            item["depth1"] = self._depth(folder, f1, scale1)
         return item
 
     @classmethod
