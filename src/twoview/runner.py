@@ -240,7 +240,8 @@ class UsageError(Exception):
 @contextmanager
 def one_line_errors(prog: str) -> Iterator[None]:
     """Turn configuration problems into a one-line exit message of ``prog`` (no traceback):
-    a :class:`UsageError`, or a required (``???``) setting left unset."""
+    a :class:`UsageError`, a required (``???``) setting left unset, or bad input: a missing
+    file or a ValueError (data, weights), also raised in a constructor or a loader worker."""
     from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
     try:
@@ -251,6 +252,18 @@ def one_line_errors(prog: str) -> Iterator[None]:
         reason = str(err).splitlines()[0]
         sys.exit(f"{prog}: a required setting is missing ({reason}); set it on the "
                  "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
+    except Exception as err:
+        # bad input (a missing file, a ValueError), also under Hydra's InstantiationException;
+        # HYDRA_FULL_ERROR=1 asks for the traceback instead
+        cause: BaseException | None = err
+        while cause is not None and not isinstance(cause, FileNotFoundError | ValueError):
+            cause = cause.__cause__
+        if cause is None or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        lines = str(cause).strip().splitlines() or [type(cause).__name__]
+        # a loader worker's error ("Caught ... in DataLoader worker") ends with the message
+        line = lines[-1] if lines[0].startswith("Caught ") else lines[0]
+        sys.exit(f"{prog}: {line} (HYDRA_FULL_ERROR=1 for the traceback)")
 
 
 def build_estimator(cfg: DictConfig) -> Any:

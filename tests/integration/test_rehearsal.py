@@ -276,3 +276,54 @@ def test_depth_of_the_wrong_shape_names_the_file(rehearsal_data: dict[str, Any],
         f"{sn['train_index']}/intrinsics.npz", image_size=(120, 160))
     with pytest.raises(ValueError, match=f"{depth.name}: depth is 160x120"):
         [ds[i] for i in range(len(ds))]
+
+
+class _NotWeights:
+    """A Python object: a pickle holding it is not a weights-only file."""
+
+
+def _error_case(case: str, data: dict[str, Any], tmp: Path) -> tuple[list[str], str]:
+    """The command of one user error and the text its one-line message must hold."""
+    md, sn = data["megadepth"], data["scannet"]
+    train = ["train.py", "experiment=megadepth_ihls", f"data.index={md['train_index']}",
+             f"loftr_weights={data['loftr']['outdoor']}", "trainer=cpu", *TRAIN_SIZE["megadepth"],
+             *TWO_STEPS, f"hydra.run.dir={tmp / 'run'}"]
+    if case == "wrong_root":
+        return [*train, f"data.root={tmp / 'no_such_root'}"], "no_such_root"
+    if case in ("missing_image", "depth_shape"):
+        root = tmp / "root"
+        shutil.copytree(md["train_root"], root)
+        if case == "missing_image":
+            image = next(root.rglob("*.jpg"))
+            image.unlink()
+            return [*train, f"data.root={root}"], f"image not found: {image}"
+        depth = next(root.rglob("*.h5"))
+        with h5py.File(depth, "w") as f:
+            f.create_dataset("depth", data=np.ones(data["render_hw"][::-1], np.float32))
+        return [*train, f"data.root={root}"], f"{depth}: depth is"
+    weights = tmp / "indoor_ds.ckpt"
+    if case == "not_weights_only":
+        torch.save({"state_dict": {}, "extra": _NotWeights()}, weights)
+    evaluate = ["eval.py", "experiment=scannet_ransac", f"data.root={sn['test_root']}",
+                f"data.index={sn['test_index']}", TEST_SIZE["scannet"], "progress=false",
+                f"hydra.run.dir={tmp / 'eval'}", f"loftr_weights={weights}"]
+    if case == "not_weights_only":
+        return evaluate, "not a weights-only file"
+    if case == "missing_weights":
+        return evaluate, f"LoFTR weights not found: {weights}"
+    raise AssertionError(case)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["wrong_root", "missing_image", "depth_shape",
+                                  "missing_weights", "not_weights_only"])
+def test_rehearsal_user_error_is_one_line(case: str, rehearsal_data: dict[str, Any],
+                                          tmp_path: Path) -> None:
+    args, expected = _error_case(case, rehearsal_data, tmp_path)
+    env = dict(os.environ, WANDB_MODE="offline", HYDRA_FULL_ERROR="0")
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, text=True,
+                          capture_output=True, timeout=600)
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"{args[0]}: ") and expected in last, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
