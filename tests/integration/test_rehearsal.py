@@ -302,6 +302,8 @@ def _error_case(case: str, data: dict[str, Any], tmp: Path) -> tuple[list[str], 
             f.create_dataset("depth", data=np.ones(data["render_hw"][::-1], np.float32))
         return [*train, f"data.root={root}"], f"{depth}: depth is"
     weights = tmp / "indoor_ds.ckpt"
+    if case == "other_dataset":  # the outdoor (MegaDepth) checkpoint for a ScanNet row
+        weights = Path(data["loftr"]["outdoor"])
     if case == "not_weights_only":
         torch.save({"state_dict": {}, "extra": _NotWeights()}, weights)
     evaluate = ["eval.py", "experiment=scannet_ransac", f"data.root={sn['test_root']}",
@@ -309,6 +311,8 @@ def _error_case(case: str, data: dict[str, Any], tmp: Path) -> tuple[list[str], 
                 f"hydra.run.dir={tmp / 'eval'}", f"loftr_weights={weights}"]
     if case == "not_weights_only":
         return evaluate, "not a weights-only file"
+    if case == "other_dataset":
+        return evaluate, "named for the outdoor model but config is 'indoor'"
     if case == "missing_weights":
         return evaluate, f"LoFTR weights not found: {weights}"
     raise AssertionError(case)
@@ -316,7 +320,7 @@ def _error_case(case: str, data: dict[str, Any], tmp: Path) -> tuple[list[str], 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["wrong_root", "missing_image", "depth_shape",
-                                  "missing_weights", "not_weights_only"])
+                                  "missing_weights", "not_weights_only", "other_dataset"])
 def test_rehearsal_user_error_is_one_line(case: str, rehearsal_data: dict[str, Any],
                                           tmp_path: Path) -> None:
     args, expected = _error_case(case, rehearsal_data, tmp_path)

@@ -189,12 +189,18 @@ class LoFTRMatcher(Matcher, nn.Module):
 
         Raises:
             FileNotFoundError: when ``path`` is not a file (the message names it).
+            ValueError: when the file name names the other model (``indoor`` / ``outdoor``).
             ValueError: when the file is not a weights-only pickle, is not a state dict, or
                 its keys (or shapes) do not match the model; the message lists the missing
                 and unexpected keys.
         """
         if not Path(path).is_file():
             raise FileNotFoundError(f"LoFTR weights not found: {path}")
+        # the two official models share one architecture: only the file name tells them apart
+        other = "outdoor" if self.config.startswith("indoor") else "indoor"
+        if other in Path(path).name.lower():
+            raise ValueError(f"LoFTR weights {str(path)!r} are named for the {other} model but "
+                             f"config is {self.config!r} (MegaDepth: outdoor, ScanNet: indoor)")
         try:
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
         except pickle.UnpicklingError as exc:
