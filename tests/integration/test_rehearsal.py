@@ -2,7 +2,8 @@
 the report end to end, on tiny data in the real on-disk formats (scripts/make_rehearsal_data.py).
 
 Each run uses the row's own experiment file; the only overrides are the data paths, the
-LoFTR checkpoint, a CPU trainer, two optimiser steps and smaller images. What this cannot
+LoFTR checkpoint, a CPU trainer, two optimiser steps, smaller images and a zero coarse
+threshold (the random LoFTR weights match nothing at 0.2). What this cannot
 show: accuracy on the real data and speed on GPUs (the weights are random, the data tiny).
 """
 
@@ -45,6 +46,9 @@ TRAIN_SIZE = {"megadepth": ["data.train.image_size=160", "data.val.image_size=16
 TEST_SIZE = {"megadepth": "benchmark.dataset.dataset.image_size=160",
              "scannet": "benchmark.dataset.dataset.image_size=[120,160]"}
 TWO_STEPS = ["trainer.max_epochs=1", "++trainer.max_steps=2"]
+# random LoFTR weights: no match passes the 0.2 confidence; at 0 every mutual nearest
+# neighbour is a match, so the heads train and the estimators run on matches
+ANY_MATCH = "matcher.coarse_threshold=0.0"
 
 
 def _run(args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
@@ -96,14 +100,14 @@ def _train(row: str, data: dict[str, Any], run_dir: Path, extra: list[str],
     _run(["train.py", *(["-m"] if launcher else []), f"experiment={row}",
           f"data.root={d['train_root']}", f"data.index={d['train_index']}",
           f"loftr_weights={data['loftr'][LOFTR[dataset]]}", *TRAIN_SIZE[dataset],
-          *TWO_STEPS, *extra, *where])
+          ANY_MATCH, *TWO_STEPS, *extra, *where])
 
 
 def _eval(row: str, data: dict[str, Any], out: Path, ckpt: Path | None) -> dict[str, Any]:
     dataset, method = _dataset(row)
     d = data[dataset]
     args = ["eval.py", f"experiment={row}", f"data.root={d['test_root']}",
-            f"data.index={d['test_index']}", TEST_SIZE[dataset], "progress=false",
+            f"data.index={d['test_index']}", TEST_SIZE[dataset], ANY_MATCH, "progress=false",
             f"hydra.run.dir={out}"]
     if method != "ihls_e2e":  # the e2e rows take the matcher from their own checkpoint
         args.append(f"loftr_weights={data['loftr'][LOFTR[dataset]]}")
@@ -168,6 +172,7 @@ def test_rehearsal_row(row: str, rehearsal_data: dict[str, Any], trained,
     assert result["n_pairs"] == n_test
     assert result["benchmark"] == BENCHMARK[dataset]
     assert result["estimator"] == ESTIMATOR[method]
+    assert result["failures"] < n_test  # the estimator ran on matches, at least once
     _report_has(tmp_path / "eval", BENCHMARK[dataset], ESTIMATOR[method])
     if method == "ihls_e2e":
         _check_e2e_matcher(tmp_path / "eval", ckpt, rehearsal_data["loftr"][LOFTR[dataset]],
