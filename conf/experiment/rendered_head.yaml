@@ -9,12 +9,14 @@ defaults:
   - override /trainer: cpu
   - override /benchmark: rendered
   - override /estimator: learned
+  # the paper's head: weighted 8-point F_0, M = iterations at evaluation too
+  - override /model/init: none
 
 matcher:
   config: outdoor
   coarse_threshold: 0.02
   border_removal: 2
-# 120x160 images keep a CPU step at a few seconds
+# 120x160 images keep CPU steps short
 data:
   train:
     image_size: [120, 160]
@@ -29,3 +31,8 @@ module:
 loss:
   lambda_rot: 10.0
   lambda_epi: 1.0e-3
+  lambda_cls: 0.0
+solver:
+  tol: 1.0e-8
+model:
+  eval_iterations: null

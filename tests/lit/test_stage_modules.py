@@ -10,9 +10,10 @@ import torch
 
 from twoview.data import RenderedTwoView, collate_pairs
 from twoview.data.supervised import WithGTMatches, virtual_matches
+from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.geometry import fundamental_from_essential, sampson_distance, skew
-from twoview.lit import EndToEndModule, ImagePairDataModule, MatcherModule, load_head_module
-from twoview.lit.end2end import pad_differentiable
+from twoview.lit import EndToEndModule, ImagePairDataModule, MatcherModule
+from twoview.models.matchers import Matches, pad_matches
 
 SIZE = (96, 128)
 MATCHER = {"_target_": "twoview.models.matchers.LoFTRMatcher", "config": "outdoor",
@@ -23,6 +24,8 @@ HEAD = {
     "g_init": {"_target_": "twoview.models.WeightNet", "in_channels": 8, "widths": [16, 16]},
     "g_ref": {"_target_": "twoview.models.WeightNet", "in_channels": 10, "widths": [16, 16]},
     "solver": {"_target_": "twoview.models.IHLSSolver", "max_iters": 20, "tol": 1e-6},
+    "tau_schema": ["loftr.coarse_conf", "loftr.coarse_desc_l2", "loftr.coarse_desc_cos",
+                   "loftr.fine_std"],  # the head reads LoFTR's tau
 }
 TWG = {"_target_": "twoview.losses.TwoViewLoss"}
 
@@ -65,13 +68,13 @@ def test_virtual_matches_are_exact() -> None:
     assert x0.shape == (100, 2) and float(d.max()) < 1e-3
 
 
-def test_pad_differentiable_keeps_the_graph_and_the_most_confident() -> None:
+def test_pad_matches_keeps_the_graph_and_the_most_confident() -> None:
     k0 = torch.arange(10, dtype=torch.float32).repeat(2, 1).T.contiguous()
     k1 = k0.clone().requires_grad_(True)
     tau = torch.zeros(10, 4)
     tau[:, 0] = torch.tensor([0.1, 0.9, 0.5, 0.2, 0.8, 0.3, 0.7, 0.6, 0.4, 0.05])
     b = torch.tensor([0, 0, 0, 0, 0, 0, 1, 1, 1, 1])
-    out = pad_differentiable(k0, k1, tau, b, batch_size=3, max_matches=4)
+    out = pad_matches(Matches(k0, k1, b, tau, batch_size=3), max_matches=4, min_length=8)
     assert out["x0"].shape == (3, 8, 2)  # N >= 8 for the 8-point solve
     assert out["mask"].sum(-1).tolist() == [4, 4, 0]
     assert out["num_matches"].tolist() == [6, 4, 0]
@@ -154,10 +157,13 @@ def test_end2end_checkpoint_round_trip(tmp_path: Path) -> None:
     trainer.strategy.connect(module)
     path = tmp_path / "e2e.ckpt"
     trainer.save_checkpoint(path)
-    loaded = load_head_module(path)
-    assert isinstance(loaded, EndToEndModule)
+    loaded = EndToEndModule.load_from_checkpoint(str(path))
     for key, value in module.state_dict().items():
         assert torch.equal(value, loaded.state_dict()[key]), key
+    head, hparams = head_from_checkpoint(path)
+    assert type(head) is type(module.head) and hparams["max_matches"] == 128
+    for key, value in module.head.state_dict().items():
+        assert torch.equal(value, head.state_dict()[key]), key
     # the learned estimator and the matcher weights both come from the same file
     from twoview.estimators import build
     from twoview.models.matchers import LoFTRMatcher

@@ -8,8 +8,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from torch import Tensor
 
-from twoview.lit.common import PoseAUCLogging, final_pose_errors, optimizer_with_warmup, plain
-from twoview.metrics import PoseAUC
+from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
+from twoview.metrics import PoseAUC, final_pose_errors
 
 MODEL_KEYS = ("x0", "x1", "tau", "mask", "K0", "K1")
 
@@ -58,7 +58,7 @@ class GeometryHeadModule(PoseAUCLogging):
         self.test_auc = PoseAUC()
 
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
-        return self.head(*(batch[k] for k in MODEL_KEYS))
+        return self.head(*(batch[k] for k in MODEL_KEYS), tau_schema=batch.get("tau_schema"))
 
     def _shared_step(self, batch: dict[str, Any], stage: str) -> tuple[Tensor, dict[str, Any]]:
         out = self(batch)
@@ -87,12 +87,6 @@ class GeometryHeadModule(PoseAUCLogging):
         _, out = self._shared_step(batch, stage)
         err_R, err_t = self.pose_errors(batch, out)
         metric.update(err_R, err_t, list(batch["pair_id"]))
-
-    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        self._eval_step(batch, "val", self.val_auc)
-
-    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        self._eval_step(batch, "test", self.test_auc)
 
     def configure_optimizers(self) -> dict[str, Any]:
         return optimizer_with_warmup(self.parameters(), "adam", self.hparams.lr,

@@ -13,13 +13,13 @@ largest magnitude positive (the convention of :func:`twoview.geometry.weighted_e
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
 
 from twoview.geometry import (
-    design_matrix,
     normalize_points,
     project_rank2,
     symmetric_epipolar_distance,
@@ -27,9 +27,14 @@ from twoview.geometry import (
 )
 from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
+from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
+from twoview.ops import EpipolarRows
 
-__all__ = ["GeometryHead", "INIT_CHANNELS", "REF_CHANNELS"]
+__all__ = [
+    "GeometryHead", "INIT_CHANNELS", "REF_CHANNELS", "check_matches", "hartley_features",
+    "match_features",
+]
 
 INIT_CHANNELS = 8
 """Input channels of g_init: frame coordinates (x0, y0, x1, y1) and tau (4)."""
@@ -54,14 +59,79 @@ def _apply_h(T: Tensor, x: Tensor) -> Tensor:
     return x @ T[:, :2, :2].mT + T[:, None, :2, 2]
 
 
+def check_matches(x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, min_n: int = 8) -> None:
+    """Guard the match inputs of the head contract.
+
+    Args:
+        x0: (B, N, 2) with N >= ``min_n``.
+        x1: (B, N, 2).
+        tau: (B, N, 4).
+        mask: (B, N).
+
+    Raises:
+        ValueError: a non-tensor or a wrong shape, naming the input.
+    """
+    for name, t in (("x0", x0), ("x1", x1), ("tau", tau), ("mask", mask)):
+        if not isinstance(t, Tensor):
+            raise ValueError(f"{name}: expected a tensor, got {type(t).__name__}")
+    if x0.ndim != 3 or x0.shape[-1] != 2 or x0.shape[1] < min_n:
+        raise ValueError(f"x0: expected shape (B, N>={min_n}, 2), got {tuple(x0.shape)}")
+    b, n = x0.shape[:2]
+    expected = {"x1": (x1, (b, n, 2)), "tau": (tau, (b, n, 4)), "mask": (mask, (b, n))}
+    for name, (t, shape) in expected.items():
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+
+
+def match_features(c0: Tensor, c1: Tensor, tau: Tensor, mask: Tensor, use_tau: bool) -> Tensor:
+    """The g_init input [c0, c1, tau] of each match, float64, exactly 0 at padding.
+
+    Args:
+        c0, c1: (B, N, 2) working-frame coordinates.
+        tau: (B, N, 4) side features; all zeros when not ``use_tau`` (the "no side
+            features" ablation keeps the channels).
+        mask: (B, N) bool (or 0/1), True at valid matches.
+        use_tau: feed tau.
+
+    Returns:
+        (B, N, INIT_CHANNELS) features.
+    """
+    f64 = torch.float64
+    m = (mask != 0)[..., None]
+    zero = torch.zeros((), dtype=f64, device=c0.device)
+    tau_f = torch.where(m, tau.to(f64), zero) if use_tau else torch.zeros_like(tau, dtype=f64)
+    return torch.where(m, torch.cat([c0.to(f64), c1.to(f64), tau_f], dim=-1), zero)
+
+
+def hartley_features(x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, use_tau: bool) -> Tensor:
+    """:func:`match_features` of the pixel matches Hartley-normalised over the valid ones.
+
+    Args:
+        x0, x1: (B, N, 2) pixel matches (values at padding are ignored).
+        tau: (B, N, 4) side features.
+        mask: (B, N) bool (or 0/1), True at valid matches.
+        use_tau: feed tau (zeros otherwise).
+
+    Returns:
+        (B, N, INIT_CHANNELS) float64 features, 0 at padding.
+    """
+    f64 = torch.float64
+    m = mask != 0
+    zero = torch.zeros((), dtype=f64, device=x0.device)
+    c0, _ = normalize_points(torch.where(m[..., None], x0.to(f64), zero), m.to(f64))
+    c1, _ = normalize_points(torch.where(m[..., None], x1.to(f64), zero), m.to(f64))
+    return match_features(c0, c1, tau, m, use_tau)
+
+
 class GeometryHead(nn.Module):
     """Learned outlier-robust two-view geometry: F_0 from g_init, then M IHLS refinements.
 
     Step 0: gamma_0 = g_init(c0, c1, tau) and F_0 = weighted 8-point with gamma_0.
     Step m = 1..M: r = symmetric epipolar distance of the matches under F_{m-1} (pixels),
     gamma_m = g_ref(c0, c1, tau, min(r, clamp) / clamp, gamma_{m-1}) (shared weights across
-    steps), A = design_matrix(c0, c1) * gamma_m (zero rows at padding), f = IHLS(A) started
-    from the gamma-weighted least-squares solution (or from F_{m-1} if ``solver.warm_start``),
+    steps), A = the epipolar rows gamma_m kron(c1h, c0h) (zero at padding; the solver gets
+    them as ``EpipolarRows``), f = IHLS(A) started from the gamma-weighted least-squares
+    solution (or from F_{m-1} if ``solver.warm_start``),
     F_m = de-normalise(project_rank2(f)). Gradients flow into both nets through the IHLS
     backward, the 8-point solve and the residual input of g_ref.
 
@@ -84,6 +154,9 @@ class GeometryHead(nn.Module):
             gamma_0-guided hypothesize-and-verify search and a weighted 8-point fit on its
             consensus set instead of the weighted 8-point fit on all matches (None, the
             paper's start).
+        tau_schema: the 4 channel names of the tau this head reads (see
+            :mod:`twoview.models.tau_schema`); None: the synthetic schema (also what a
+            checkpoint without it gets). ``forward`` refuses tau of another stated schema.
     """
 
     def __init__(
@@ -97,6 +170,7 @@ class GeometryHead(nn.Module):
         use_tau: bool = True,
         eval_iterations: int | None = None,
         init: GuidedHypothesisInit | None = None,
+        tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if getattr(g_init, "in_channels", INIT_CHANNELS) != INIT_CHANNELS:
@@ -122,6 +196,7 @@ class GeometryHead(nn.Module):
         self.use_tau = bool(use_tau)
         self.eval_iterations = None if eval_iterations is None else int(eval_iterations)
         self.init = init
+        self.tau_schema = resolve_tau_schema(tau_schema)
 
     @property
     def num_steps(self) -> int:
@@ -140,16 +215,8 @@ class GeometryHead(nn.Module):
         K0: Tensor | None,
         K1: Tensor | None,
     ) -> None:
-        for name, t in (("x0", x0), ("x1", x1), ("tau", tau), ("mask", mask)):
-            if not isinstance(t, Tensor):
-                raise ValueError(f"{name}: expected a tensor, got {type(t).__name__}")
-        if x0.ndim != 3 or x0.shape[-1] != 2 or x0.shape[1] < 8:
-            raise ValueError(f"x0: expected shape (B, N>=8, 2), got {tuple(x0.shape)}")
-        b, n = x0.shape[:2]
-        expected = {"x1": (x1, (b, n, 2)), "tau": (tau, (b, n, 4)), "mask": (mask, (b, n))}
-        for name, (t, shape) in expected.items():
-            if tuple(t.shape) != shape:
-                raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        check_matches(x0, x1, tau, mask)
+        b = x0.shape[0]
         if self.mode == "essential":
             for name, K in (("K0", K0), ("K1", K1)):
                 if K is None:
@@ -182,6 +249,8 @@ class GeometryHead(nn.Module):
         mask: Tensor,
         K0: Tensor | None = None,
         K1: Tensor | None = None,
+        *,
+        tau_schema: Any = None,
     ) -> dict[str, Any]:
         """Estimate the two-view geometry of a padded batch of matches.
 
@@ -192,6 +261,8 @@ class GeometryHead(nn.Module):
             mask: (B, N) bool, True at valid (non-padded) matches.
             K0: (B, 3, 3) intrinsics of view 0; required when ``mode == "essential"``.
             K1: (B, 3, 3) intrinsics of view 1; required when ``mode == "essential"``.
+            tau_schema: the channel names of ``tau`` (one tuple, or a list with one per
+                pair); None: not stated, not checked.
 
         Returns:
             dict with
@@ -205,8 +276,12 @@ class GeometryHead(nn.Module):
             ``"degenerate"``: (B, M) bool, solves flagged degenerate;
             ``"converged"``: (B,) bool, every solve converged and none was degenerate (True
             when M = 0).
+
+        Raises:
+            ValueError: malformed inputs, or a stated ``tau_schema`` that is not the head's.
         """
         self._check(x0, x1, tau, mask, K0, K1)
+        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         f64 = torch.float64
         m = mask != 0
         w = m.to(f64)
@@ -217,11 +292,7 @@ class GeometryHead(nn.Module):
         c0, c1, T0, T1 = self._frame(x0d, x1d, w, K0, K1)
         c0 = torch.where(m[..., None], c0, zero)
         c1 = torch.where(m[..., None], c1, zero)
-        if self.use_tau:
-            tau_f = torch.where(m[..., None], tau.to(f64), zero)
-        else:  # the "no side features" ablation: same channels, all zero
-            tau_f = torch.zeros_like(tau, dtype=f64)
-        base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
+        base = match_features(c0, c1, tau, m, self.use_tau)  # (B, N, 8)
 
         gamma = self.g_init(base, m).to(f64) * w
         if self.init is None:
@@ -229,7 +300,6 @@ class GeometryHead(nn.Module):
         else:
             Fc, _ = self.init(c0, c1, T0, T1, x0d, x1d, gamma, m)
         frames, weights = [Fc], [gamma]
-        rows = design_matrix(c0, c1)  # (B, N, 9)
         its, kkts, degs, convs = [], [], [], []
         for _ in range(self.num_steps):
             F_prev = self._to_pixels(Fc, T0, T1)
@@ -239,7 +309,7 @@ class GeometryHead(nn.Module):
             feats = torch.cat([base, r[..., None], gamma[..., None]], dim=-1)
             gamma = self.g_ref(feats, m).to(f64) * w
             f0 = Fc.detach().flatten(-2) if self.solver.warm_start else None
-            res = self.solver(rows * gamma[..., None], f0)
+            res = self.solver(EpipolarRows(c0, c1, gamma), f0)
             Fc = _unit_frobenius(project_rank2(res.f.to(f64).unflatten(-1, (3, 3))))
             frames.append(Fc)
             weights.append(gamma)
@@ -277,5 +347,6 @@ class GeometryHead(nn.Module):
         return (
             f"iterations={self.iterations}, eval_iterations={self.eval_iterations}, "
             f"mode={self.mode!r}, "
-            f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}"
+            f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}, "
+            f"tau_schema={self.tau_schema}"
         )

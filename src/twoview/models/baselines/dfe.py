@@ -13,48 +13,18 @@ initial estimate, so the default head returns 6 estimates F_0..F_5, the same
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from twoview.geometry import normalize_points, symmetric_epipolar_distance, weighted_eight_point
-from twoview.models.head import INIT_CHANNELS, REF_CHANNELS
+from twoview.geometry import symmetric_epipolar_distance, weighted_eight_point
+from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, check_matches, hartley_features
+from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
 
-__all__ = ["DFEHead", "masked_softmax", "weightnet_logits"]
-
-
-def weightnet_logits(net: WeightNet, features: Tensor, mask: Tensor) -> Tensor:
-    """The pre-sigmoid output of a :class:`WeightNet` (its forward without the sigmoid).
-
-    Uses the net's own blocks and output layer, so the parameters (and checkpoints) are
-    exactly those of a WeightNet; computing log(w / (1 - w)) from the sigmoid instead would
-    lose precision where the sigmoid saturates.
-
-    Args:
-        net: the weight network.
-        features: (B, N, C) per-match features, C = ``net.in_channels``.
-        mask: (B, N) bool (or 0/1), True at valid matches.
-
-    Returns:
-        (B, N) logits, 0 at padded matches; dtype of the parameters.
-    """
-    if features.ndim != 3 or features.shape[-1] != net.in_channels:
-        raise ValueError(
-            f"features: expected shape (B, N, {net.in_channels}), got {tuple(features.shape)}"
-        )
-    if tuple(mask.shape) != tuple(features.shape[:2]):
-        raise ValueError(f"mask: expected shape {tuple(features.shape[:2])}, "
-                         f"got {tuple(mask.shape)}")
-    m = mask != 0
-    dtype = net.out.weight.dtype
-    x = torch.where(m[..., None], features.to(dtype), torch.zeros((), dtype=dtype))
-    x = x.transpose(1, 2)  # (B, C, N)
-    for block in net.blocks:
-        x = block(x, m)
-    logits = net.out(x)[:, 0]
-    return torch.where(m, logits, torch.zeros_like(logits))
+__all__ = ["DFEHead", "masked_softmax"]
 
 
 def masked_softmax(logits: Tensor, mask: Tensor) -> Tensor:
@@ -94,6 +64,8 @@ class DFEHead(nn.Module):
         iterations: number M >= 0 of re-weighting steps after F_0 (DFE: 5, so 6 estimates).
         residual_clamp: clamp (pixels) of the symmetric epipolar distance fed to g_ref.
         use_tau: feed the side features tau (zeros otherwise).
+        tau_schema: channel names of the tau read (None: synthetic); ``forward`` refuses
+            tau of another stated schema (:mod:`twoview.models.tau_schema`).
     """
 
     def __init__(
@@ -103,6 +75,7 @@ class DFEHead(nn.Module):
         iterations: int = 5,
         residual_clamp: float = 25.0,
         use_tau: bool = True,
+        tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if g_init.in_channels != INIT_CHANNELS:
@@ -119,6 +92,7 @@ class DFEHead(nn.Module):
         self.iterations = int(iterations)
         self.residual_clamp = float(residual_clamp)
         self.use_tau = bool(use_tau)
+        self.tau_schema = resolve_tau_schema(tau_schema)
 
     def forward(
         self,
@@ -128,6 +102,8 @@ class DFEHead(nn.Module):
         mask: Tensor,
         K0: Tensor | None = None,
         K1: Tensor | None = None,
+        *,
+        tau_schema: Any = None,
     ) -> dict[str, Any]:
         """Estimate F for a padded batch of matches.
 
@@ -138,6 +114,7 @@ class DFEHead(nn.Module):
             mask: (B, N) bool, True at valid matches.
             K0, K1: (B, 3, 3) intrinsics; unused (DFE is uncalibrated), accepted for the
                 contract.
+            tau_schema: the channel names of ``tau`` (None: not checked).
 
         Returns:
             dict with ``"F"``: list of M+1 (B, 3, 3) unit-Frobenius pixel F's (dtype of x0);
@@ -147,34 +124,24 @@ class DFEHead(nn.Module):
             where F_m is non-finite; ``"converged"``: (B,) bool, every F_m finite.
         """
         f64 = torch.float64
-        b, n = x0.shape[:2]
-        if x0.ndim != 3 or x0.shape[-1] != 2 or n < 8:
-            raise ValueError(f"x0: expected shape (B, N>=8, 2), got {tuple(x0.shape)}")
-        for name, t, shape in (("x1", x1, (b, n, 2)), ("tau", tau, (b, n, 4)),
-                               ("mask", mask, (b, n))):
-            if tuple(t.shape) != shape:
-                raise ValueError(f"{name}: expected shape {shape}, got {tuple(t.shape)}")
+        check_matches(x0, x1, tau, mask)
+        b = x0.shape[0]
+        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
         m = mask != 0
         zero = torch.zeros((), dtype=f64, device=x0.device)
         x0d = torch.where(m[..., None], x0.to(f64), zero)
         x1d = torch.where(m[..., None], x1.to(f64), zero)
-        c0, _ = normalize_points(x0d, m.to(f64))
-        c1, _ = normalize_points(x1d, m.to(f64))
-        c0 = torch.where(m[..., None], c0, zero)
-        c1 = torch.where(m[..., None], c1, zero)
-        tau_f = (torch.where(m[..., None], tau.to(f64), zero) if self.use_tau
-                 else torch.zeros_like(tau, dtype=f64))
-        base = torch.cat([c0, c1, tau_f], dim=-1)  # (B, N, 8)
+        base = hartley_features(x0d, x1d, tau, m, self.use_tau)  # (B, N, 8)
         count = m.sum(-1, keepdim=True).clamp_min(1).to(f64)
 
-        w = masked_softmax(weightnet_logits(self.g_init, base, m).to(f64), m)
+        w = masked_softmax(self.g_init.logits(base, m).to(f64), m)
         F = weighted_eight_point(x0d, x1d, w)
         F_list, weights = [F], [w]
         for _ in range(self.iterations):
             r = symmetric_epipolar_distance(x0d, x1d, F)
             r = torch.where(m, r.clamp_max(self.residual_clamp) / self.residual_clamp, zero)
             feats = torch.cat([base, r[..., None], (w * count)[..., None]], dim=-1)
-            w = masked_softmax(weightnet_logits(self.g_ref, feats, m).to(f64), m)
+            w = masked_softmax(self.g_ref.logits(feats, m).to(f64), m)
             F = weighted_eight_point(x0d, x1d, w)
             F_list.append(F)
             weights.append(w)
