@@ -33,6 +33,7 @@ def test_train_fast_dev_run(tmp_path: Path) -> None:
     assert (tmp_path / "config_resolved.yaml").exists()
 
 
+@pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_train_short_fit_saves_checkpoint_and_table(tmp_path: Path) -> None:
     proc = _run("train.py", *TINY_DATA, "trainer.max_epochs=1", "final_eval.max_pairs=2",
                 "final_eval.benchmarks=[synthetic_easy]", "final_eval.estimators=[lsq,learned]",
@@ -99,6 +100,7 @@ def _last_step(run_dir: Path) -> int:
     return int(ckpt["global_step"])
 
 
+@pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_resume_from_last_continues_the_step_count(tmp_path: Path) -> None:
     common = [*TINY_DATA, "final_eval.enabled=false", f"hydra.run.dir={tmp_path}"]
     proc = _run("train.py", "trainer.max_epochs=1", *common)
@@ -112,6 +114,7 @@ def test_resume_from_last_continues_the_step_count(tmp_path: Path) -> None:
     assert _last_step(tmp_path) == 2 * first
 
 
+@pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_ddp_sim_fit_counts_each_val_pair_once(tmp_path: Path) -> None:
     """2 gloo processes; DistributedSampler pads 5 val pairs to 6, PoseAUC dedups to 5."""
     data = [a.replace("data.val.num_pairs=4", "data.val.num_pairs=5")

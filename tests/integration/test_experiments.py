@@ -198,6 +198,7 @@ def _run(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
                           capture_output=True, timeout=timeout)
 
 
+@pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_smoke_sweep_over_the_cpu_twins(tmp_path: Path) -> None:
     twins = sorted(t for t in TWINS.values() if t is not None)
     proc = _run("-m", f"experiment={','.join(twins)}", "++trainer.fast_dev_run=true",

@@ -176,6 +176,7 @@ def test_every_grid_value_instantiates() -> None:
                 assert model.iterations == cfg.model.iterations
 
 
+@pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_real_multirun_report(tmp_path: Path) -> None:
     sweep = tmp_path / "sweep"
     env = dict(os.environ, WANDB_MODE="offline", HYDRA_FULL_ERROR="0", OMP_NUM_THREADS="1")

@@ -84,6 +84,7 @@ def test_pad_matches_keeps_the_graph_and_the_most_confident() -> None:
     assert k1.grad[[1, 2, 4, 5]].eq(1).all() and k1.grad[[0, 3]].eq(0).all()
 
 
+@pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_matcher_module_overfits_one_batch(batch: dict) -> None:
     torch.manual_seed(0)
     module = MatcherModule(MATCHER, MATCH_LOSS, lr=1e-3, weight_decay=0.0)
