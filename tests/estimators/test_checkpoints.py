@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 import pytest
 import torch
@@ -30,19 +29,12 @@ HEAD = {
 TWG = {"_target_": "twoview.losses.TwoViewLoss"}
 
 
-def _save(module: L.LightningModule, path: Path) -> Path:
-    trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False)
-    trainer.strategy.connect(module)
-    trainer.save_checkpoint(path)
-    return path
-
-
 @pytest.fixture(scope="module")
-def saved(tmp_path_factory: pytest.TempPathFactory) -> tuple[GeometryHeadModule, Path]:
+def saved(tmp_path_factory: pytest.TempPathFactory,
+          save_checkpoint) -> tuple[GeometryHeadModule, Path]:
     torch.manual_seed(0)
     module = GeometryHeadModule(HEAD, TWG, inlier_threshold=0.4, polish_iterations=2)
-    return module, _save(module, tmp_path_factory.mktemp("ckpt") / "head.ckpt")
+    return module, save_checkpoint(module, tmp_path_factory.mktemp("ckpt") / "head.ckpt")
 
 
 def _random_bytes(path: Path) -> Path:

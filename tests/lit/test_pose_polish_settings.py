@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 import pytest
 import torch
@@ -26,22 +25,14 @@ def _module(**kwargs) -> GeometryHeadModule:
     return GeometryHeadModule(model=cfg.module.model, loss=cfg.module.loss, **kwargs)
 
 
-def _save(module: GeometryHeadModule, path: Path) -> Path:
-    trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False)
-    trainer.strategy.connect(module)
-    trainer.save_checkpoint(path)
-    return path
-
-
 @pytest.fixture(scope="module")
 def batch() -> dict:
     ds = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=3, num_matches=(96, 160))
     return collate_pairs([ds[i] for i in range(3)])
 
 
-def test_checkpoint_polish_settings_reach_the_estimator(tmp_path: Path) -> None:
-    path = _save(_module(polish_iterations=3, polish_kernel_px=2.0), tmp_path / "h.ckpt")
+def test_checkpoint_polish_settings_reach_the_estimator(tmp_path: Path, save_checkpoint) -> None:
+    path = save_checkpoint(_module(polish_iterations=3, polish_kernel_px=2.0), tmp_path / "h.ckpt")
     est = build("learned", ckpt=str(path))
     assert (est.polish_iterations, est.polish_kernel_px) == (3, 2.0)
     est = build("learned", ckpt=str(path), polish_iterations=0)
@@ -51,12 +42,12 @@ def test_checkpoint_polish_settings_reach_the_estimator(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("iterations", [0, 5])
 def test_validation_and_estimator_report_the_same_pose(tmp_path: Path, batch: dict,
-                                                       iterations: int) -> None:
+                                                       iterations: int, save_checkpoint) -> None:
     module = _module(polish_iterations=iterations)
     module.eval()
     with torch.no_grad():
         err_R, err_t = module.pose_errors(batch, module(batch))
-    est = build("learned", ckpt=str(_save(module, tmp_path / "h.ckpt")))
+    est = build("learned", ckpt=str(save_checkpoint(module, tmp_path / "h.ckpt")))
     results = est.estimate_batch(batch)
     T = batch["T_0to1"].double()
     for i, r in enumerate(results):
@@ -66,8 +57,9 @@ def test_validation_and_estimator_report_the_same_pose(tmp_path: Path, batch: di
                                    atol=1e-6)
 
 
-def test_a_least_squares_polish_checkpoint_stays_least_squares(tmp_path: Path) -> None:
-    path = _save(_module(polish_kernel_px=None), tmp_path / "ls.ckpt")
+def test_a_least_squares_polish_checkpoint_stays_least_squares(tmp_path: Path,
+                                                               save_checkpoint) -> None:
+    path = save_checkpoint(_module(polish_kernel_px=None), tmp_path / "ls.ckpt")
     est = build("learned", ckpt=str(path))
     assert est.polish_kernel_px is None and est.polish_iterations == 10
     assert build("learned", ckpt=str(path), polish_kernel_px=2.0).polish_kernel_px == 2.0

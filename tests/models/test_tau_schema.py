@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import lightning as L
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -119,16 +118,8 @@ def _module(tau: list[str] | None) -> GeometryHeadModule:
     return GeometryHeadModule(model=model, loss=cfg.module.loss)
 
 
-def _save(module: GeometryHeadModule, path: Path) -> Path:
-    trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False)
-    trainer.strategy.connect(module)
-    trainer.save_checkpoint(path)
-    return path
-
-
-def test_checkpoints_store_the_schema(tmp_path: Path, batch: dict) -> None:
-    path = _save(_module(list(LIGHTGLUE)), tmp_path / "lg.ckpt")
+def test_checkpoints_store_the_schema(tmp_path: Path, batch: dict, save_checkpoint) -> None:
+    path = save_checkpoint(_module(list(LIGHTGLUE)), tmp_path / "lg.ckpt")
     hp = torch.load(path, map_location="cpu", weights_only=True)["hyper_parameters"]
     assert tuple(hp["model"]["tau_schema"]) == LIGHTGLUE
     est = build("learned", ckpt=str(path))
@@ -136,7 +127,7 @@ def test_checkpoints_store_the_schema(tmp_path: Path, batch: dict) -> None:
     with pytest.raises(ValueError, match="tau schema mismatch"):
         est.estimate_batch(batch)  # synthetic tau into a LightGlue head
     # a checkpoint without a schema (written before schemas) reads synthetic tau
-    old = _save(_module(None), tmp_path / "old.ckpt")
+    old = save_checkpoint(_module(None), tmp_path / "old.ckpt")
     assert "tau_schema" not in torch.load(old, weights_only=True)["hyper_parameters"]["model"]
     est = build("learned", ckpt=str(old))
     assert est.head.tau_schema == SYNTHETIC_TAU_SCHEMA and len(est.estimate_batch(batch)) == 2

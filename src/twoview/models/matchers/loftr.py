@@ -11,7 +11,7 @@ Side features ``tau`` per match (the shared layout ``[conf, d_2, d_cos, std]``):
 2. cosine distance ``1 - cos(f0, f1)`` of the same descriptors, in [0, 2];
 3. fine-level std: kornia's ``FineMatching`` stores ``expec_f = [x, y, std]`` with
    ``std = sum_{x,y} sqrt(clamp(var, 1e-10))`` of the 5x5 fine heatmap, in normalised
-   window units ([-1, 1] over the window): the value is read from there (NOTES).
+   window units ([-1, 1] over the window): the value is read from there.
 
 Schema (:attr:`LoFTRMatcher.tau_schema`): ``loftr.coarse_conf``, ``loftr.coarse_desc_l2``,
 ``loftr.coarse_desc_cos``, ``loftr.fine_std``.
@@ -35,7 +35,6 @@ Example:
 from __future__ import annotations
 
 import copy
-import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -48,50 +47,14 @@ from kornia.feature.loftr.utils.coarse_matching import compute_max_candidates
 from torch import Tensor, nn
 
 from twoview.models.matchers.base import Matcher, Matches
+from twoview.models.matchers.loftr_weights import read_state_dict
 
-__all__ = ["LOFTR_CONFIGS", "LoFTRMatcher", "convert_state_dict"]
+__all__ = ["LOFTR_CONFIGS", "LoFTRMatcher"]
 
 LOFTR_CONFIGS = ("outdoor", "indoor", "indoor_new")
 """Accepted ``config`` names. ``outdoor`` (MegaDepth) and ``indoor`` (ScanNet) share the
 architecture of the official checkpoints; ``indoor_new`` is the ScanNet checkpoint retrained
 with the fixed positional encoding (``temp_bug_fix=True``)."""
-
-_PREFIXES = ("matcher.", "loftr.")
-
-
-def convert_state_dict(checkpoint: Mapping[str, Any]) -> dict[str, Tensor]:
-    """Normalise a LoFTR checkpoint to kornia's ``LoFTR.state_dict()`` key layout.
-
-    Args:
-        checkpoint: an official checkpoint ``{'state_dict': {'matcher.<key>': tensor}}``, a
-            kornia state dict ``{'<key>': tensor}``, a :class:`LoFTRMatcher` state dict
-            (keys prefixed ``loftr.``), or a twoview Lightning checkpoint (MatcherModule /
-            EndToEndModule: ``matcher.loftr.<key>`` next to other sub-modules, e.g.
-            ``head.*``; only the matcher's entries are kept).
-
-    Returns:
-        dict of kornia keys to tensors (the prefixes ``matcher.`` and ``loftr.`` removed).
-
-    Raises:
-        ValueError: when the checkpoint is not a mapping of names to tensors.
-    """
-    sd = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, Mapping) else None
-    if not isinstance(sd, Mapping):
-        raise ValueError(f"LoFTR checkpoint: expected a state dict (mapping), got {type(sd)}")
-    if any(str(k).startswith("matcher.loftr.") for k in sd):  # a twoview module checkpoint
-        sd = {k: v for k, v in sd.items() if str(k).startswith("matcher.loftr.")}
-    out: dict[str, Tensor] = {}
-    for key, value in sd.items():
-        if not isinstance(value, Tensor):
-            raise ValueError(f"LoFTR checkpoint: entry {key!r} is {type(value).__name__}, "
-                             "not a tensor")
-        name = str(key)
-        for prefix in _PREFIXES:
-            if name.startswith(prefix):
-                name = name[len(prefix):]
-        out[name] = value
-    return out
-
 
 def _side_features(conf: Tensor, desc0: Tensor, desc1: Tensor, std: Tensor) -> Tensor:
     """(M, 4) float32 ``tau = [conf, ||d0 - d1||, 1 - cos(d0, d1), std]`` (module docstring).
@@ -190,7 +153,8 @@ class LoFTRMatcher(Matcher, nn.Module):
 
         Args:
             path: checkpoint file, ``{'state_dict': {'matcher.<key>': ...}}`` (official) or a
-                kornia ``LoFTR.state_dict()`` (see :func:`convert_state_dict`).
+                kornia ``LoFTR.state_dict()`` (see
+                :func:`twoview.models.matchers.loftr_weights.convert_state_dict`).
 
         Raises:
             FileNotFoundError: when ``path`` is not a file (the message names it).
@@ -199,21 +163,7 @@ class LoFTRMatcher(Matcher, nn.Module):
                 its keys (or shapes) do not match the model; the message lists the missing
                 and unexpected keys.
         """
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"LoFTR weights not found: {path}")
-        # the two official models share one architecture: only the file name tells them apart
-        other = "outdoor" if self.config.startswith("indoor") else "indoor"
-        if other in Path(path).name.lower():
-            raise ValueError(f"LoFTR weights {str(path)!r} are named for the {other} model but "
-                             f"config is {self.config!r} (MegaDepth: outdoor, ScanNet: indoor)")
-        try:
-            ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        except pickle.UnpicklingError as exc:
-            raise ValueError(
-                f"refusing to load LoFTR checkpoint {str(path)!r}: it is not a weights-only "
-                "file (torch.load(weights_only=True) rejected it; it holds Python objects "
-                f"other than tensors and plain containers): {exc}") from exc
-        sd = convert_state_dict(ckpt)
+        sd = read_state_dict(path, self.config)
         own = self.loftr.state_dict()
         missing = sorted(set(own) - set(sd))
         unexpected = sorted(set(sd) - set(own))
