@@ -138,7 +138,7 @@ def evaluate_row(cfg: DictConfig, out: Path) -> float:
     estimator = build_estimator(cfg.estimator)
     log.info("nothing to train in this experiment: evaluating %s on %s", estimator.name,
              cfg.benchmark.name)
-    dataset = _benchmark_dataset(cfg.benchmark)
+    dataset = _benchmark_dataset(cfg.benchmark, max_pairs, progress=cfg.get("progress", True))
     result = evaluate(estimator, dataset, max_pairs=max_pairs, benchmark=cfg.benchmark.name,
                       desc=f"{cfg.benchmark.name}/{estimator.name}")
     result.write_json(out / "final_eval" / cfg.benchmark.name / f"{estimator.name}.json")
@@ -146,14 +146,20 @@ def evaluate_row(cfg: DictConfig, out: Path) -> float:
     return float(result.auc[5])
 
 
-def _benchmark_dataset(benchmark: DictConfig) -> Any:
-    """Instantiate a benchmark's dataset; a missing dataset becomes a one-line UsageError."""
+def _benchmark_dataset(benchmark: DictConfig, max_pairs: int | None = None,
+                       progress: bool = True) -> Any:
+    """Instantiate a benchmark's dataset; a missing dataset becomes a one-line UsageError.
+    A matched dataset (image benchmarks) matches its first ``max_pairs`` pairs up front,
+    with a progress bar, so the matcher runs once however many estimators follow."""
     try:
-        return instantiate(benchmark.dataset)
+        dataset = instantiate(benchmark.dataset)
     except Exception as err:  # Hydra wraps constructor errors; surface missing data plainly
         if isinstance(err.__cause__, FileNotFoundError):
             raise UsageError(str(err.__cause__)) from err
         raise
+    if hasattr(dataset, "prepare"):
+        dataset.prepare(max_pairs, progress=progress)
+    return dataset
 
 
 def _best_checkpoint(trainer: L.Trainer) -> str | None:
@@ -219,9 +225,8 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     configs = {name: _group_cfg("estimator", name) for name in estimators}
     results = []
     for bench_name in benchmarks:
-        dataset = instantiate(_benchmark_cfg(bench_name, context).dataset)
-        if hasattr(dataset, "prepare"):  # run the matcher once, with a progress bar
-            dataset.prepare(max_pairs, progress=context is None or context.get("progress", True))
+        dataset = _benchmark_dataset(_benchmark_cfg(bench_name, context), max_pairs,
+                                     progress=context is None or context.get("progress", True))
         for est_name, est_cfg in configs.items():
             if requires_checkpoint(est_cfg.name):
                 if not checkpoints.get(est_name):
@@ -298,9 +303,8 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
                        cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare", context=cfg)
 
     estimator = build_estimator(cfg.estimator)
-    dataset = _benchmark_dataset(cfg.benchmark)
-    if hasattr(dataset, "prepare"):
-        dataset.prepare(cfg.benchmark.get("max_pairs"), progress=cfg.get("progress", True))
+    dataset = _benchmark_dataset(cfg.benchmark, cfg.benchmark.get("max_pairs"),
+                                 progress=cfg.get("progress", True))
     result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
                       progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
     print("\n" + format_table([result]))

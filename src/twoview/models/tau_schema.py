@@ -21,7 +21,7 @@ from twoview.data import SYNTHETIC_TAU_SCHEMA
 
 __all__ = ["SYNTHETIC_TAU_SCHEMA", "check_tau_schema", "resolve_tau_schema"]
 
-TAU_WIDTH = 4
+TAU_WIDTH = len(SYNTHETIC_TAU_SCHEMA)
 
 
 def resolve_tau_schema(tau_schema: Sequence[str] | None) -> tuple[str, ...]:
