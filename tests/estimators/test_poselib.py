@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 
 from twoview.data import SyntheticTwoView
 from twoview.estimators import EstimatorResult, PoseLibEstimator, available_estimators, build
-from twoview.estimators.poselib import pinhole_camera
+from twoview.geometry.poselib_bridge import pinhole_camera
 from twoview.geometry import relative_pose_error
 from twoview.runner import config_dir
 

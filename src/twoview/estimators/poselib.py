@@ -15,33 +15,15 @@ inputs returns the same pose (tested). As for OpenCV, the match order is kept as
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
-import poselib
 
 from twoview.estimators.base import Estimator, EstimatorFailure, EstimatorResult, register
 from twoview.estimators.opencv import essential_to_fundamental
+from twoview.geometry.poselib_bridge import relative_pose
 
-__all__ = ["PoseLibEstimator", "pinhole_camera"]
-
-
-def pinhole_camera(K: np.ndarray) -> dict[str, Any]:
-    """PoseLib ``PINHOLE`` camera dict of an intrinsics matrix (skew is ignored).
-
-    PoseLib's pinhole model uses only ``params = [fx, fy, cx, cy]``; width and height are
-    informative, so they are taken as ``2 cx`` and ``2 cy`` rounded up.
-
-    Args:
-        K: (3, 3) intrinsics.
-
-    Returns:
-        ``{"model": "PINHOLE", "width", "height", "params": [fx, fy, cx, cy]}``.
-    """
-    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    return {"model": "PINHOLE", "width": max(1, math.ceil(2 * cx)),
-            "height": max(1, math.ceil(2 * cy)), "params": [fx, fy, cx, cy]}
+__all__ = ["PoseLibEstimator"]
 
 
 def _skew(t: np.ndarray) -> np.ndarray:
@@ -106,16 +88,11 @@ class PoseLibEstimator(Estimator):
         if distinct < self.min_matches:
             # PoseLib "succeeds" on repeated points (any pose fits them): refuse instead
             raise EstimatorFailure(f"{distinct} distinct correspondences (< {self.min_matches})")
-        pose, info = poselib.estimate_relative_pose(
-            x0, x1, pinhole_camera(K0), pinhole_camera(K1), self.ransac_options(),
-            {"max_iterations": self.refine_iterations},
-        )
-        inl = np.asarray(info.get("inliers", []), dtype=bool).reshape(-1)
-        n_inl = int(inl.sum()) if inl.size == x0.shape[0] else 0
+        R, t, inl, info = relative_pose(x0, x1, K0, K1, self.ransac_options(),
+                                        self.refine_iterations)
+        n_inl = int(inl.sum())
         if n_inl < self.min_matches:
             raise EstimatorFailure(f"PoseLib found {n_inl} inliers (< {self.min_matches})")
-        R = np.asarray(pose.R, dtype=np.float64)
-        t = np.asarray(pose.t, dtype=np.float64).reshape(3)
         norm = float(np.linalg.norm(t))
         if not (np.isfinite(R).all() and np.isfinite(norm) and norm > 0):
             raise EstimatorFailure("PoseLib returned a non-finite or zero-translation pose")

@@ -5,6 +5,7 @@ Layering: ``models`` builds on ``ops`` and ``geometry`` only.
 
 from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, GeometryHead
 from twoview.models.hypothesis_init import GuidedHypothesisInit
+from twoview.models.poselib_start import PoseLibStart
 from twoview.models.solver import IHLSSolver
 from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, WeightNet
 
@@ -16,5 +17,6 @@ __all__ = [
     "GuidedHypothesisInit",
     "IHLSSolver",
     "MaskedBatchNorm1d",
+    "PoseLibStart",
     "WeightNet",
 ]

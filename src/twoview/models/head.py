@@ -25,7 +25,6 @@ from twoview.geometry import (
     symmetric_epipolar_distance,
     weighted_eight_point,
 )
-from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
@@ -150,10 +149,10 @@ class GeometryHead(nn.Module):
             learned estimator); None uses ``iterations``. g_ref is shared across steps, so
             running more steps at test time than in training is the same model, unrolled
             further.
-        init: optional :class:`~twoview.models.GuidedHypothesisInit`: F_0 from a
-            gamma_0-guided hypothesize-and-verify search and a weighted 8-point fit on its
-            consensus set instead of the weighted 8-point fit on all matches (None, the
-            paper's start).
+        init: optional start module (:class:`~twoview.models.GuidedHypothesisInit`: F_0
+            from a gamma_0-guided hypothesize-and-verify search and a weighted 8-point fit
+            on its consensus set) instead of the weighted 8-point fit on all matches (None,
+            the paper's start).
         tau_schema: the 4 channel names of the tau this head reads (see
             :mod:`twoview.models.tau_schema`); None: the synthetic schema (also what a
             checkpoint without it gets). ``forward`` refuses tau of another stated schema.
@@ -169,7 +168,7 @@ class GeometryHead(nn.Module):
         residual_clamp: float = 25.0,
         use_tau: bool = True,
         eval_iterations: int | None = None,
-        init: GuidedHypothesisInit | None = None,
+        init: nn.Module | None = None,
         tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
@@ -251,6 +250,7 @@ class GeometryHead(nn.Module):
         K1: Tensor | None = None,
         *,
         tau_schema: Any = None,
+        start: nn.Module | None = None,
     ) -> dict[str, Any]:
         """Estimate the two-view geometry of a padded batch of matches.
 
@@ -263,6 +263,9 @@ class GeometryHead(nn.Module):
             K1: (B, 3, 3) intrinsics of view 1; required when ``mode == "essential"``.
             tau_schema: the channel names of ``tau`` (one tuple, or a list with one per
                 pair); None: not stated, not checked.
+            start: a start module that replaces the head's own ``init`` for this call (same
+                call contract, e.g. :class:`twoview.models.PoseLibStart` at test time);
+                None: the head's ``init``.
 
         Returns:
             dict with
@@ -295,10 +298,11 @@ class GeometryHead(nn.Module):
         base = match_features(c0, c1, tau, m, self.use_tau)  # (B, N, 8)
 
         gamma = self.g_init(base, m).to(f64) * w
-        if self.init is None:
+        init = self.init if start is None else start
+        if init is None:
             Fc = weighted_eight_point(c0, c1, gamma)
         else:
-            Fc, _ = self.init(c0, c1, T0, T1, x0d, x1d, gamma, m)
+            Fc, _ = init(c0, c1, T0, T1, x0d, x1d, gamma, m, K0=K0, K1=K1)
         frames, weights = [Fc], [gamma]
         its, kkts, degs, convs = [], [], [], []
         for _ in range(self.num_steps):

@@ -81,7 +81,7 @@ class GuidedHypothesisInit(nn.Module):
 
     def forward(
         self, c0: Tensor, c1: Tensor, T0: Tensor, T1: Tensor, x0: Tensor, x1: Tensor,
-        gamma: Tensor, mask: Tensor,
+        gamma: Tensor, mask: Tensor, K0: Tensor | None = None, K1: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Start F_0 of the head in its working frame.
 
@@ -91,6 +91,7 @@ class GuidedHypothesisInit(nn.Module):
             x0, x1: (B, N, 2) pixel points (0 at padding).
             gamma: (B, N) g_init weights in [0, 1], 0 at padding.
             mask: (B, N) bool, True at valid matches (at least 8 per pair).
+            K0, K1: unused (the search is uncalibrated); part of the start contract.
 
         Returns:
             Fc: (B, 3, 3) frame F_0 (unit Frobenius), differentiable w.r.t. gamma.
