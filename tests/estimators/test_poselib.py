@@ -10,8 +10,8 @@ from omegaconf import OmegaConf
 
 from twoview.data import SyntheticTwoView
 from twoview.estimators import EstimatorResult, PoseLibEstimator, available_estimators, build
-from twoview.geometry.poselib_bridge import pinhole_camera
 from twoview.geometry import relative_pose_error
+from twoview.geometry.poselib_bridge import pinhole_camera
 from twoview.runner import config_dir
 
 
