@@ -27,6 +27,15 @@ from twoview.geometry import design_matrix, normalize_points, sampson_distance
 from twoview.ops import EpipolarRows, ihls, ihls_solve, robust_weights
 
 
+def resolve_device(name: str, script: str) -> torch.device:
+    """The --device argument as a torch.device; a one-line exit when CUDA is asked for and
+    absent."""
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit(f"{script}: --device {name}: CUDA is not available on this machine")
+    return device
+
+
 def timed(fn, repeats: int, device: torch.device) -> float:
     """Median wall time of fn() in seconds."""
     samples = []
@@ -214,7 +223,12 @@ def bench_machine_limit(args, device) -> dict:
         torch.linalg.eigh((A * weights[..., None]).mT @ A)
 
     floor_s = timed(floor, max(args.repeats, 20), device)
-    return {"dense_ms_per_iter": 1e3 * per_iter["dense"],
+    # what float64 costs: the same floor in float32 (the solver itself stays float64)
+    A32, weights32 = A.float(), weights.float()
+    floor32_s = timed(lambda: torch.linalg.eigh((A32 * weights32[..., None]).mT @ A32),
+                      max(args.repeats, 20), device)
+    return {"gram_plus_eigh_f32_ms": 1e3 * floor32_s, "f64_over_f32": floor_s / floor32_s,
+            "dense_ms_per_iter": 1e3 * per_iter["dense"],
             "structured_ms_per_iter": 1e3 * per_iter["structured"],
             "gram_plus_eigh_ms": 1e3 * floor_s, "ratio": per_iter["dense"] / floor_s,
             "structured_ratio": per_iter["structured"] / floor_s}
@@ -245,9 +259,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small sizes for a smoke run")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ihls.json"))
     args = parser.parse_args()
+    device = resolve_device(args.device, "ihls.py")
     if args.quick:
         args.batch, args.n, args.iters, args.pairs, args.repeats = 4, 256, [5, 20], 8, 1
-    device = torch.device(args.device)
     cv2.setNumThreads(1)
 
     backward = bench_backward(args, device)
@@ -275,6 +289,7 @@ def main() -> None:
     print_table(f"Machine limit: B={args.batch}, N={args.n}", [limit])
     goals["per_iter_over_gram_eigh"] = limit["ratio"]
     goals["structured_per_iter_over_gram_eigh"] = limit["structured_ratio"]
+    goals["f64_over_f32"] = limit["f64_over_f32"]
 
     labels = {
         "implicit_memory_flat": "implicit peak K=max / K=min (goal <= 1.1)",
@@ -290,6 +305,7 @@ def main() -> None:
         "per_iter_over_gram_eigh": "IHLS dense per iteration / (gram + eigh) (goal <= 2)",
         "structured_per_iter_over_gram_eigh":
             "IHLS structured per iteration / dense (gram + eigh) (report)",
+        "f64_over_f32": "(gram + eigh) float64 / float32 time (the float64 cost, report)",
     }
     print_table("Goals", [{"metric": label, "value": goals[key]} for key, label in labels.items()])
     report = {"device": str(device), "torch": torch.__version__, "cv2": cv2.__version__,

@@ -1,7 +1,12 @@
 """One training step of the geometry head: time and peak memory, implicit vs unrolled.
 
-    python benchmarks/train_step.py            # B=16, N=2048, M=2 (the issue's setting)
-    python benchmarks/train_step.py --quick    # small smoke run
+    python benchmarks/train_step.py                       # the default job's B, N and M
+    python benchmarks/train_step.py --cases "ihls implicit" --repeats 9
+    python benchmarks/train_step.py --device cuda         # on a GPU
+    python benchmarks/train_step.py --quick               # small smoke run
+
+B, the match counts and M default to the default job's (``python train.py``: conf/data and
+conf/model group defaults), read from the composed config.
 
 Prints a table and writes JSON (default benchmarks/results/train_step.json). Not a test.
 """
@@ -17,8 +22,10 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
-from ihls import print_table, synthetic_batch, timed_call
+from ihls import print_table, resolve_device, timed_call
 from memory import peak_bytes
+
+from twoview.data import SyntheticTwoView, collate_pairs
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
@@ -31,10 +38,24 @@ CASES = {
 }
 
 
-def build_module(overrides: list[str]):
+def compose_train(overrides: list[str]):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=overrides)
-    return instantiate(cfg.module)
+        return compose(config_name="train", overrides=overrides)
+
+
+def build_module(overrides: list[str]):
+    return instantiate(compose_train(overrides).module)
+
+
+def default_job_batch(args) -> dict:
+    """A training batch of the default job's data: B pairs of its match-count range, padded
+    to its max_matches (or the --n / --batch overrides)."""
+    data = compose_train([]).data
+    lo, hi = (args.n, args.n) if args.n else tuple(data.train.num_matches)
+    n_max = args.n or data.train.max_matches
+    ds = SyntheticTwoView("train", seed=4, num_pairs=args.batch, num_matches=(lo, hi),
+                          max_matches=n_max)
+    return collate_pairs([ds[i] for i in range(args.batch)])
 
 
 def step_case(args, label: str, batch: dict, device: torch.device) -> dict:
@@ -67,23 +88,30 @@ def step_case(args, label: str, batch: dict, device: torch.device) -> dict:
 
 
 def main() -> None:
+    job = compose_train([])
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, default=16)
-    parser.add_argument("--n", type=int, default=2048)
-    parser.add_argument("--iterations", type=int, default=2, help="M refinement steps")
-    parser.add_argument("--max-iters", type=int, default=100, help="IHLS iterations cap")
+    parser.add_argument("--batch", type=int, default=job.data.batch_size)
+    parser.add_argument("--n", type=int, default=None,
+                        help="matches per pair (default: the default job's range, padded)")
+    parser.add_argument("--iterations", type=int, default=job.model.iterations,
+                        help="M refinement steps")
+    parser.add_argument("--max-iters", type=int, default=job.solver.max_iters,
+                        help="IHLS iterations cap")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/train_step.json"))
     args = parser.parse_args()
+    device = resolve_device(args.device, "train_step.py")
     if args.quick:
         args.batch, args.n, args.repeats = 4, 256, 1
-    device = torch.device(args.device)
-    batch = synthetic_batch(args.batch, args.n, "train", seed=4)
-    rows = [step_case(args, label, batch, device) for label in CASES]
-    print_table(f"Train step: B={args.batch}, N={args.n}, M={args.iterations}, "
-                f"max_iters={args.max_iters}", rows)
+    batch = default_job_batch(args)
+    rows = [step_case(args, label, batch, device) for label in args.cases]
+    n = batch["x0"].shape[1]
+    print_table(f"Train step: B={args.batch}, N={n} (padded; valid "
+                f"{int(batch['mask'].sum(-1).min())}-{int(batch['mask'].sum(-1).max())}), "
+                f"M={args.iterations}, max_iters={args.max_iters}", rows)
     report = {"device": str(device), "torch": torch.__version__,
               "platform": platform.platform(), "threads": torch.get_num_threads(),
               "args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}

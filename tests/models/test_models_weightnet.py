@@ -7,14 +7,41 @@ import copy
 import pytest
 import torch
 from torch import nn
+from torch.nn import functional as F
 
-from twoview.models import ContextNorm, MaskedBatchNorm1d, WeightNet
+from twoview.models import ContextNorm, MaskedBatchNorm1d, Packing, WeightNet
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _mask(lengths: list[int], n: int) -> torch.Tensor:
     return torch.arange(n)[None, :] < torch.tensor(lengths)[:, None]
+
+
+def _rows(x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, Packing]:
+    """(B, C, N) features -> their packed (K, C) valid rows and the packing."""
+    packing = Packing.from_mask(mask)
+    return packing.pack(x.transpose(1, 2)), packing
+
+
+class TestPacking:
+    def test_pack_unpack_round_trip(self):
+        mask = _mask([4, 0, 2], 5)
+        mask[0, 1] = False
+        packing = Packing.from_mask(mask)
+        assert packing.index.tolist() == [0, 2, 3, 10, 11]
+        assert packing.pair.tolist() == [0, 0, 0, 2, 2]
+        assert packing.count[:, 0].tolist() == [3, 1, 2]  # an empty pair counts 1
+        x = torch.arange(15.0).reshape(3, 5, 1)
+        assert packing.pack(x)[:, 0].tolist() == [0.0, 2.0, 3.0, 10.0, 11.0]
+        back = packing.unpack(packing.pack(x)[:, 0])
+        assert bool((back == torch.where(mask, x[..., 0], 0.0)).all())
+
+    def test_guards(self):
+        with pytest.raises(ValueError, match="mask"):
+            Packing.from_mask(torch.ones(3, dtype=torch.bool))
+        with pytest.raises(ValueError, match="x"):
+            Packing.from_mask(torch.ones(2, 3, dtype=torch.bool)).pack(torch.zeros(2, 4, 1))
 
 
 class TestContextNorm:
@@ -24,11 +51,11 @@ class TestContextNorm:
         mask = _mask([12, 7, 9], 12)
         x_garbage = x.clone()
         x_garbage[~mask[:, None, :].expand_as(x)] = float("nan")
-        y = ContextNorm(eps=1e-9)(x_garbage, mask)
+        rows, packing = _rows(x_garbage, mask)
+        y = ContextNorm(eps=1e-9)(rows, packing)
         assert bool(torch.isfinite(y).all())
-        assert bool((y[~mask[:, None, :].expand_as(y)] == 0).all())
         for b, n in enumerate([12, 7, 9]):
-            valid = y[b, :, :n]
+            valid = y[packing.pair == b].T  # (C, n)
             torch.testing.assert_close(
                 valid.mean(-1), torch.zeros(5, dtype=torch.float64), atol=1e-12, rtol=0
             )
@@ -42,12 +69,20 @@ class TestContextNorm:
             ).sqrt()
             torch.testing.assert_close(valid, ref)
 
+    def test_closed_form_backward(self):
+        torch.manual_seed(7)
+        mask = _mask([7, 3, 5], 7)
+        rows, packing = _rows(torch.randn(3, 4, 7, dtype=torch.float64), mask)
+        rows.requires_grad_(True)
+        assert torch.autograd.gradcheck(lambda r: ContextNorm(1e-3)(r, packing), (rows,))
+
     def test_shape_guards(self):
         cn = ContextNorm()
-        with pytest.raises(ValueError, match="mask"):
-            cn(torch.zeros(2, 3, 4), torch.ones(2, 5, dtype=torch.bool))
+        packing = Packing.from_mask(torch.ones(2, 5, dtype=torch.bool))
         with pytest.raises(ValueError, match="x"):
-            cn(torch.zeros(2, 3), torch.ones(2, 3, dtype=torch.bool))
+            cn(torch.zeros(9, 3), packing)
+        with pytest.raises(ValueError, match="x"):
+            cn(torch.zeros(2, 3, 5), packing)
 
 
 class TestMaskedBatchNorm:
@@ -55,23 +90,73 @@ class TestMaskedBatchNorm:
         torch.manual_seed(1)
         x = torch.randn(2, 4, 6)
         ref, bn = nn.BatchNorm1d(4), MaskedBatchNorm1d(4)
-        y = bn(x, torch.ones(2, 6, dtype=torch.bool))
-        torch.testing.assert_close(y, ref(x))
+        rows, packing = _rows(x, torch.ones(2, 6, dtype=torch.bool))
+        y = bn(rows)
+        torch.testing.assert_close(packing.pack(ref(x).transpose(1, 2)), y)
         torch.testing.assert_close(bn.norm.running_mean, ref.running_mean)
         torch.testing.assert_close(bn.norm.running_var, ref.running_var)
 
     def test_padding_not_in_statistics(self):
         torch.manual_seed(2)
         x = torch.randn(2, 4, 8)
-        mask = _mask([8, 3], 8)
-        bn = MaskedBatchNorm1d(4, affine=False)
-        y = bn(x, mask)
-        valid = y.transpose(1, 2)[mask]  # (11, 4)
-        torch.testing.assert_close(valid.mean(0), torch.zeros(4), atol=1e-6, rtol=0)
-        assert bool((y.transpose(1, 2)[~mask] == 0).all())
+        x[1, :, 3:] = float("nan")
+        rows, _ = _rows(x, _mask([8, 3], 8))
+        y = MaskedBatchNorm1d(4, affine=False)(rows)  # (11, 4)
+        assert y.shape == (11, 4)
+        torch.testing.assert_close(y.mean(0), torch.zeros(4), atol=1e-6, rtol=0)
+
+    def test_guard(self):
+        with pytest.raises(ValueError, match="x"):
+            MaskedBatchNorm1d(4)(torch.zeros(2, 4, 3))
+
+
+def _reference_logits(net: WeightNet, features: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The gather/scatter WeightNet (before packing): (B, C, N) layout, ContextNorm with
+    masked sums, BatchNorm on the gathered valid points scattered back, the k=1 convs."""
+    m = mask[:, None, :]
+    x = torch.where(mask[..., None], features, 0.0).transpose(1, 2)
+    for block in net.blocks:
+        y = F.conv1d(x, block.conv.weight)
+        w = m.to(y.dtype)
+        y = torch.where(m, y, 0.0)
+        count = w.sum(-1, keepdim=True).clamp_min(1.0)
+        centred = (y - y.sum(-1, keepdim=True) / count) * w
+        y = centred * torch.rsqrt(centred.square().sum(-1, keepdim=True) / count + block.cn.eps)
+        yt = y.transpose(1, 2)
+        valid = block.bn.norm(yt[mask])
+        y = yt.new_zeros(yt.shape).masked_scatter(mask[..., None], valid).transpose(1, 2)
+        y = F.leaky_relu(y, block.negative_slope)
+        x = x + y if block.residual else y
+    return torch.where(mask, F.conv1d(x, net.out.weight, net.out.bias)[:, 0], 0.0)
 
 
 class TestWeightNet:
+    @pytest.mark.parametrize("train", [True, False], ids=["train", "eval"])
+    def test_equals_gather_scatter_reference(self, train: bool):
+        """Packed rows give the gather/scatter net's weights, gradients and BatchNorm
+        updates to 1e-12 in float64 (pairs of 8+ valid points, holes inside pairs)."""
+        torch.manual_seed(8)
+        net = WeightNet(10, (32, 32, 16)).double().train(train)
+        mask = _mask([40, 17, 29, 8], 40)
+        mask[2, 5] = mask[0, 11] = False
+        feats = torch.randn(4, 40, 10, dtype=torch.float64)
+        feats[~mask] = float("nan")
+        cot = torch.randn(4, 40, dtype=torch.float64)
+        ref_net = copy.deepcopy(net)
+        grads = []
+        for model, fn in ((net, net.logits), (ref_net, lambda f, m: _reference_logits(ref_net, f, m))):
+            x = feats.clone().requires_grad_(True)
+            out = fn(x, mask)
+            (out * cot).sum().backward()
+            grads.append((out, torch.nan_to_num(x.grad), [p.grad for p in model.parameters()]))
+        (out, gx, gp), (ref_out, ref_gx, ref_gp) = grads
+        torch.testing.assert_close(out, ref_out, atol=1e-12, rtol=0)
+        torch.testing.assert_close(gx, ref_gx, atol=1e-12, rtol=0)
+        for g, ref_g in zip(gp, ref_gp, strict=True):
+            torch.testing.assert_close(g, ref_g, atol=1e-12, rtol=1e-12)
+        for a, b in zip(net.buffers(), ref_net.buffers(), strict=True):
+            torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
     def test_sync_batchnorm_conversion_keeps_masking(self):
         torch.manual_seed(6)
         net = WeightNet(6, (8, 8))

@@ -6,7 +6,7 @@ Layering: ``models`` builds on ``ops`` and ``geometry`` only.
 from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, GeometryHead
 from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.solver import IHLSSolver
-from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, WeightNet
+from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, Packing, WeightNet
 
 __all__ = [
     "INIT_CHANNELS",
@@ -16,5 +16,6 @@ __all__ = [
     "GuidedHypothesisInit",
     "IHLSSolver",
     "MaskedBatchNorm1d",
+    "Packing",
     "WeightNet",
 ]

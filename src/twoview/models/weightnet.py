@@ -2,38 +2,127 @@
 
 Every layer is point-wise or normalises with statistics over the *valid* points only, so the
 number of padded positions never changes the weights of the valid ones, in training and in
-evaluation mode alike. Padded positions are zeroed at the input of every layer and the output
-weight there is exactly 0.
+evaluation mode alike. The nets run on the packed valid points (:class:`Packing`): padding is
+dropped once at the input, never enters a layer, and the output weight there is exactly 0.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["ContextNorm", "MaskedBatchNorm1d", "WeightNet"]
+__all__ = ["ContextNorm", "MaskedBatchNorm1d", "Packing", "WeightNet"]
 
 
-def _check_feature_mask(x: Tensor, mask: Tensor, x_name: str, layout: str) -> None:
-    """Guard a (B, C, N) or (B, N, C) feature tensor against a (B, N) mask."""
+def _check_feature_mask(x: Tensor, mask: Tensor) -> None:
+    """Guard a (B, N, C) feature tensor against a (B, N) mask."""
     if not isinstance(x, Tensor) or x.ndim != 3:
         shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-        raise ValueError(f"{x_name}: expected shape {layout}, got {shape}")
-    n = x.shape[2] if layout == "(B, C, N)" else x.shape[1]
-    if not isinstance(mask, Tensor) or mask.shape != (x.shape[0], n):
+        raise ValueError(f"features: expected shape (B, N, C), got {shape}")
+    if not isinstance(mask, Tensor) or mask.shape != x.shape[:2]:
         shape = tuple(mask.shape) if isinstance(mask, Tensor) else type(mask).__name__
-        raise ValueError(f"mask: expected shape ({x.shape[0]}, {n}), got {shape}")
+        raise ValueError(f"mask: expected shape ({x.shape[0]}, {x.shape[1]}), got {shape}")
+
+
+def _check_rows(x: Tensor, packing: Packing) -> None:
+    """Guard (K, C) packed rows against their packing."""
+    if not isinstance(x, Tensor) or x.ndim != 2 or x.shape[0] != packing.index.shape[0]:
+        shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+        raise ValueError(f"x: expected shape ({packing.index.shape[0]}, C), got {shape}")
+
+
+@dataclass(frozen=True)
+class Packing:
+    """The valid points of a padded (B, N) batch as K packed rows, in row-major order.
+
+    The weight nets run on the packed (K, C) rows only: every point-wise layer is one matrix
+    product over the K valid points, batch statistics are plain BatchNorm statistics over the
+    rows, and per-pair statistics are segment sums over ``pair``. Padding is dropped once on
+    the way in (:meth:`pack`) and zero-filled once on the way out (:meth:`unpack`).
+
+    Attributes:
+        index: (K,) int64 flat indices b * N + n of the valid points.
+        pair: (K,) int64 pair b of each row (non-decreasing).
+        count: (B, 1) valid points per pair, at least 1 (float, the dtype of ``pack``'s
+            output is applied on use).
+        shape: (B, N).
+    """
+
+    index: Tensor
+    pair: Tensor
+    count: Tensor
+    shape: tuple[int, int]
+
+    @classmethod
+    def from_mask(cls, mask: Tensor) -> Packing:
+        """Packing of a (B, N) bool (or 0/1) mask, True at valid points."""
+        if not isinstance(mask, Tensor) or mask.ndim != 2:
+            shape = tuple(mask.shape) if isinstance(mask, Tensor) else type(mask).__name__
+            raise ValueError(f"mask: expected shape (B, N), got {shape}")
+        m = mask != 0
+        b, n = m.shape
+        index = m.reshape(-1).nonzero().squeeze(1)
+        count = m.sum(-1, keepdim=True).clamp_min(1)
+        return cls(index, torch.div(index, n, rounding_mode="floor"), count, (b, n))
+
+    def pack(self, x: Tensor) -> Tensor:
+        """(B, N, C) -> (K, C) valid rows (values at padding never enter)."""
+        b, n = self.shape
+        if x.ndim != 3 or x.shape[:2] != (b, n):
+            raise ValueError(f"x: expected shape ({b}, {n}, C), got {tuple(x.shape)}")
+        return x.reshape(b * n, x.shape[-1]).index_select(0, self.index)
+
+    def unpack(self, y: Tensor) -> Tensor:
+        """(K,) -> (B, N), 0 at padding."""
+        b, n = self.shape
+        return y.new_zeros(b * n).index_copy(0, self.index, y).reshape(b, n)
+
+    def pair_mean(self, x: Tensor) -> Tensor:
+        """(K, C) -> (B, C) mean of the rows of each pair."""
+        sums = x.new_zeros(self.shape[0], x.shape[1]).index_add(0, self.pair, x)
+        return sums / self.count.to(x.dtype)
+
+
+class _ContextNormFn(torch.autograd.Function):
+    """Per-pair normalisation of packed rows with a closed-form backward.
+
+    y = (x - mu) * s with s = (var + eps)^(-1/2) per pair; the gradient is
+    dx = s * (g - mean(g) - y * mean(g * y)), the means over the rows of the pair (exact with
+    eps, since var is the biased variance). One pass per term instead of autograd's graph
+    through the two segment means.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, packing: Packing, eps: float) -> Tensor:
+        pair = packing.pair
+        centred = x - packing.pair_mean(x).index_select(0, pair)
+        scale = torch.rsqrt(packing.pair_mean(centred.square()) + eps)  # (B, C)
+        y = centred.mul_(scale.index_select(0, pair))
+        ctx.packing = packing
+        ctx.save_for_backward(y, scale)
+        return y
+
+    @staticmethod
+    def backward(ctx, g: Tensor) -> tuple[Tensor, None, None]:
+        y, scale = ctx.saved_tensors
+        packing = ctx.packing
+        pair = packing.pair
+        g_mean = packing.pair_mean(g).index_select(0, pair)
+        gy_mean = packing.pair_mean(g * y).index_select(0, pair)
+        dx = (g - g_mean).sub_(y * gy_mean).mul_(scale.index_select(0, pair))
+        return dx, None, None
 
 
 class ContextNorm(nn.Module):
     """Context normalisation (Yi et al. 2018) over the valid points of each pair.
 
-    y[b, c, n] = (x[b, c, n] - mu[b, c]) / sqrt(var[b, c] + eps) for valid n and 0 at padding,
-    with mu and var the mean and the (biased) variance over the valid points of pair b.
-    Padded values, even non-finite ones, never enter the statistics. No learned parameters.
+    y[k, c] = (x[k, c] - mu[b, c]) / sqrt(var[b, c] + eps) for the packed row k of pair b,
+    with mu and var the mean and the (biased) variance over the rows of pair b. No learned
+    parameters.
 
     Args:
         eps: added to the variance.
@@ -45,25 +134,18 @@ class ContextNorm(nn.Module):
             raise ValueError(f"eps: must be > 0, got {eps}")
         self.eps = float(eps)
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+    def forward(self, x: Tensor, packing: Packing) -> Tensor:
         """Normalise.
 
         Args:
-            x: (B, C, N) features.
-            mask: (B, N) bool (or 0/1), True at valid points.
+            x: (K, C) packed rows (see :class:`Packing`).
+            packing: the packing of the batch.
 
         Returns:
-            (B, C, N) normalised features, exactly 0 at padded points.
+            (K, C) normalised rows.
         """
-        _check_feature_mask(x, mask, "x", "(B, C, N)")
-        m = (mask != 0)[:, None, :]
-        w = m.to(x.dtype)
-        x = torch.where(m, x, torch.zeros_like(x))
-        count = w.sum(dim=-1, keepdim=True).clamp_min(1.0)
-        mean = x.sum(dim=-1, keepdim=True) / count
-        centred = (x - mean) * w
-        var = centred.square().sum(dim=-1, keepdim=True) / count
-        return centred * torch.rsqrt(var + self.eps)
+        _check_rows(x, packing)
+        return _ContextNormFn.apply(x, packing, self.eps)
 
     def extra_repr(self) -> str:
         return f"eps={self.eps}"
@@ -72,12 +154,11 @@ class ContextNorm(nn.Module):
 class MaskedBatchNorm1d(nn.Module):
     """BatchNorm1d whose batch statistics come from the valid points only.
 
-    The valid points of the whole batch are gathered to a (K, C) matrix, normalised by a
-    standard inner :class:`torch.nn.BatchNorm1d` (``self.norm``) and scattered back; padded
-    positions are 0 in the output. Because the inner module is a plain BatchNorm1d,
-    ``nn.SyncBatchNorm.convert_sync_batchnorm`` converts it and the masking still applies.
-    With fewer than two valid points in training mode the running statistics are used
-    instead of batch statistics (and are not updated).
+    It reads the packed (K, C) valid rows of the batch (see :class:`Packing`), so a standard
+    inner :class:`torch.nn.BatchNorm1d` (``self.norm``) sees exactly the valid points, with no
+    gather or scatter; ``nn.SyncBatchNorm.convert_sync_batchnorm`` converts it and the
+    masking still applies. With fewer than two rows in training mode the running statistics
+    are used instead of batch statistics (and are not updated).
 
     Args:
         num_features: number C of channels.
@@ -95,48 +176,46 @@ class MaskedBatchNorm1d(nn.Module):
         super().__init__()
         self.norm = nn.BatchNorm1d(num_features, eps, momentum, affine, track_running_stats)
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+    def forward(self, x: Tensor) -> Tensor:
         """Normalise.
 
         Args:
-            x: (B, C, N) features.
-            mask: (B, N) bool (or 0/1), True at valid points.
+            x: (K, C) packed valid rows.
 
         Returns:
-            (B, C, N) normalised features, exactly 0 at padded points.
+            (K, C) normalised rows.
         """
-        _check_feature_mask(x, mask, "x", "(B, C, N)")
-        m = mask != 0
-        xt = x.transpose(1, 2)  # (B, N, C)
-        valid = xt[m]  # (K, C)
+        if not isinstance(x, Tensor) or x.ndim != 2:
+            shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+            raise ValueError(f"x: expected shape (K, C), got {shape}")
         norm = self.norm
-        if self.training and valid.shape[0] < 2:
-            y = F.batch_norm(
-                valid, norm.running_mean, norm.running_var, norm.weight, norm.bias,
+        if self.training and x.shape[0] < 2:
+            return F.batch_norm(
+                x, norm.running_mean, norm.running_var, norm.weight, norm.bias,
                 norm.running_mean is None, 0.0, norm.eps,
             )  # fmt: skip
-        else:
-            y = norm(valid)
-        out = xt.new_zeros(xt.shape).masked_scatter(m[..., None], y)
-        return out.transpose(1, 2)
+        return norm(x)
 
 
 class _Block(nn.Module):
-    """Conv1d(k=1, no bias) -> ContextNorm -> masked BatchNorm -> LeakyReLU (+ skip)."""
+    """Linear (a k=1 Conv1d's weight, no bias) -> ContextNorm -> masked BatchNorm ->
+    LeakyReLU (+ skip), on packed rows."""
 
     def __init__(
         self, c_in: int, c_out: int, residual: bool, negative_slope: float, cn_eps: float
     ) -> None:
         super().__init__()
-        # The bias would be removed by the context normalisation right after it.
+        # The bias would be removed by the context normalisation right after it. A k=1
+        # Conv1d holds the weight (C_out, C_in, 1), the layout of earlier checkpoints.
         self.conv = nn.Conv1d(c_in, c_out, kernel_size=1, bias=False)
         self.cn = ContextNorm(cn_eps)
         self.bn = MaskedBatchNorm1d(c_out)
-        self.act = nn.LeakyReLU(negative_slope)
+        self.negative_slope = float(negative_slope)
         self.residual = residual and c_in == c_out
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
-        y = self.act(self.bn(self.cn(self.conv(x), mask), mask))
+    def forward(self, x: Tensor, packing: Packing) -> Tensor:
+        y = self.cn(F.linear(x, self.conv.weight[..., 0]), packing)
+        y = F.leaky_relu(self.bn(y), self.negative_slope)
         return x + y if self.residual else y
 
 
@@ -193,19 +272,17 @@ class WeightNet(nn.Module):
         Returns:
             (B, N) logits, exactly 0 at padded matches; dtype of the parameters.
         """
-        _check_feature_mask(features, mask, "features", "(B, N, C)")
+        _check_feature_mask(features, mask)
         if features.shape[-1] != self.in_channels:
             raise ValueError(
                 f"features: expected shape (B, N, {self.in_channels}), got {tuple(features.shape)}"
             )
-        m = mask != 0
-        dtype = self.out.weight.dtype
-        x = torch.where(m[..., None], features.to(dtype), torch.zeros((), dtype=dtype))
-        x = x.transpose(1, 2)  # (B, C, N)
+        packing = Packing.from_mask(mask)
+        x = packing.pack(features).to(self.out.weight.dtype)  # (K, C)
         for block in self.blocks:
-            x = block(x, m)
-        logits = self.out(x)[:, 0]  # (B, N)
-        return torch.where(m, logits, torch.zeros_like(logits))
+            x = block(x, packing)
+        logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]  # (K,)
+        return packing.unpack(logits)
 
     def forward(self, features: Tensor, mask: Tensor) -> Tensor:
         """Predict one weight per match: the sigmoid of :meth:`logits`.
