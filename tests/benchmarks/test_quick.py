@@ -9,6 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+import torch
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py")
                  if "__main__" in p.read_text())
@@ -46,3 +49,17 @@ def test_train_step_benchmark_quick(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 3
     assert all(row["step_ms"] > 0 for row in rows)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_device_cuda_without_cuda_is_one_line(script: str, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, f"benchmarks/{script}", "--device", "cuda", "--quick",
+         "--out", str(tmp_path / "x.json")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "CUDA is not available" in lines[0], proc.stderr[-2000:]
+    assert not (tmp_path / "x.json").exists()

@@ -144,7 +144,10 @@ class TestWeightNet:
         cot = torch.randn(4, 40, dtype=torch.float64)
         ref_net = copy.deepcopy(net)
         grads = []
-        for model, fn in ((net, net.logits), (ref_net, lambda f, m: _reference_logits(ref_net, f, m))):
+        def reference(f: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+            return _reference_logits(ref_net, f, m)
+
+        for model, fn in ((net, net.logits), (ref_net, reference)):
             x = feats.clone().requires_grad_(True)
             out = fn(x, mask)
             (out * cot).sum().backward()

@@ -47,8 +47,7 @@ class Packing:
     Attributes:
         index: (K,) int64 flat indices b * N + n of the valid points.
         pair: (K,) int64 pair b of each row (non-decreasing).
-        count: (B, 1) valid points per pair, at least 1 (float, the dtype of ``pack``'s
-            output is applied on use).
+        count: (B, 1) int64 valid points per pair, at least 1 (an empty pair has no rows).
         shape: (B, N).
     """
 
