@@ -34,4 +34,4 @@ def test_gpu_check_dry_run(tmp_path):
     assert isinstance(report["goal_ihls_10x_magsac_cpu_at_1024"]["met"], bool)
     assert len(report["train_step"]) == 3
     train = report["train_one_epoch"]
-    assert train["wall_s"] > 0 and "train/loss" in train["last_logged"]
+    assert train["wall_s"] > 0 and "val/auc@5" in train["last_logged"]
