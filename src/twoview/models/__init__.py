@@ -7,7 +7,7 @@ from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, GeometryHead
 from twoview.models.hypothesis_init import GuidedHypothesisInit
 from twoview.models.poselib_start import PoseLibStart
 from twoview.models.solver import IHLSSolver
-from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, WeightNet
+from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, Packing, WeightNet
 
 __all__ = [
     "INIT_CHANNELS",
@@ -17,6 +17,7 @@ __all__ = [
     "GuidedHypothesisInit",
     "IHLSSolver",
     "MaskedBatchNorm1d",
+    "Packing",
     "PoseLibStart",
     "WeightNet",
 ]
