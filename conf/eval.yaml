@@ -20,6 +20,10 @@ defaults:
 
 task_name: eval
 seed: 0
+# torch's intra-op CPU threads (torch.set_num_threads). Results are bit-for-bit
+# reproducible for a fixed value; another value gives another, equally valid, run.
+# null: torch's default, which follows OMP_NUM_THREADS or the core count.
+num_threads: 2
 # checkpoint of a trained GeometryHeadModule, needed by estimator=learned
 ckpt: null
 progress: true

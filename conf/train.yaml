@@ -29,6 +29,10 @@ defaults:
 
 task_name: train
 seed: 0
+# torch's intra-op CPU threads (torch.set_num_threads). Results are bit-for-bit
+# reproducible for a fixed value; another value gives another, equally valid, run.
+# null: torch's default, which follows OMP_NUM_THREADS or the core count.
+num_threads: 2
 # resume: a checkpoint path, or "last" for <output_dir>/checkpoints/last.ckpt
 ckpt_path: null
 # a trained checkpoint that eval-side configs (estimator=learned) may point at

@@ -7,7 +7,7 @@ Protocol (LoFTR / SuperGlue): per pair err_R and err_t in degrees
 
 JSON schema of :meth:`BenchmarkResult.to_json_dict` (AUCs are fractions in [0, 1])::
 
-    {"benchmark": str, "estimator": str, "n_pairs": int,
+    {"benchmark": str, "estimator": str, "settings": {str: value}, "n_pairs": int,
      "auc@5": float, "auc@10": float, "auc@20": float,
      "median_error": float | null, "failures": int,
      "per_pair": [{"id": str, "err_R": float | null, "err_t": float | null,
@@ -15,6 +15,8 @@ JSON schema of :meth:`BenchmarkResult.to_json_dict` (AUCs are fractions in [0, 1
 
 Non-finite errors (failures; NaN is treated as a failure) are written as JSON ``null``,
 so the file is strict JSON; :func:`load_results` reads ``null`` back as ``inf``.
+``settings`` is what the estimator reports of itself (:meth:`Estimator.settings`: a classic
+estimator's threshold, a learned one's test-time knobs); files without it read as ``{}``.
 
 Example:
     >>> res = evaluate(build("magsac_px"), SyntheticTwoView("synthetic_easy"), max_pairs=100)
@@ -39,7 +41,8 @@ from twoview.estimators.base import Estimator, EstimatorResult
 from twoview.geometry import relative_pose_error
 from twoview.metrics import pose_auc, pose_error
 
-__all__ = ["THRESHOLDS", "BenchmarkResult", "evaluate", "format_table", "load_results"]
+__all__ = ["THRESHOLDS", "BenchmarkResult", "evaluate", "format_settings", "format_table",
+           "load_results"]
 
 THRESHOLDS = (5, 10, 20)
 """AUC thresholds in degrees."""
@@ -65,6 +68,8 @@ class BenchmarkResult:
     Attributes:
         benchmark: benchmark (dataset split) name.
         estimator: estimator name.
+        settings: the estimator's reported settings (``Estimator.settings()``), e.g.
+            ``{"threshold_px": 2.0}``.
         per_pair: one ``{"id": str, "err_R": float, "err_t": float, "time_s": float}`` per
             pair, errors in degrees, ``inf`` for failures.
     """
@@ -72,6 +77,7 @@ class BenchmarkResult:
     benchmark: str
     estimator: str
     per_pair: list[dict[str, Any]] = field(default_factory=list)
+    settings: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_pairs(self) -> int:
@@ -116,6 +122,7 @@ class BenchmarkResult:
         return {
             "benchmark": self.benchmark,
             "estimator": self.estimator,
+            "settings": dict(self.settings),
             "n_pairs": self.n_pairs,
             "auc@5": auc[5],
             "auc@10": auc[10],
@@ -144,7 +151,8 @@ class BenchmarkResult:
              "err_t": _from_json_float(p["err_t"]), "time_s": float(p["time_s"])}
             for p in data["per_pair"]
         ]
-        return cls(benchmark=data["benchmark"], estimator=data["estimator"], per_pair=per_pair)
+        return cls(benchmark=data["benchmark"], estimator=data["estimator"], per_pair=per_pair,
+                   settings=dict(data.get("settings") or {}))
 
     def write_json(self, path: str | Path) -> Path:
         """Write :meth:`to_json_dict` to ``path`` (parents created); returns the path."""
@@ -219,7 +227,7 @@ def evaluate(
                          f"max_pairs={max_pairs})")
     bench = benchmark or _benchmark_name(dataset)
     name = getattr(estimator, "name", type(estimator).__name__)
-    out = BenchmarkResult(benchmark=bench, estimator=name)
+    out = BenchmarkResult(benchmark=bench, estimator=name, settings=estimator.settings())
     with tqdm(total=n, desc=desc or f"{name} on {bench}", disable=not progress,
               unit="pair") as bar:
         for start in range(0, n, batch_size):
@@ -242,9 +250,15 @@ def _fmt(x: float, spec: str) -> str:
     return format(x, spec) if math.isfinite(x) else ("inf" if x > 0 else "nan")
 
 
+def format_settings(settings: dict[str, Any]) -> str:
+    """``threshold_px=2, sampler=prosac``: an estimator's settings as one table cell."""
+    return ", ".join(f"{k}={format(v, 'g') if isinstance(v, float) else v}"
+                     for k, v in settings.items())
+
+
 def format_table(results: Sequence[BenchmarkResult], *, markdown: bool = False) -> str:
-    """Summary table: benchmark, estimator, AUC@5/10/20 (%), median error (deg), failures,
-    ms/pair.
+    """Summary table: benchmark, estimator, its settings (threshold, test-time knobs),
+    AUC@5/10/20 (%), median error (deg), failures, ms/pair.
 
     Args:
         results: benchmark results, one row each, in the given order.
@@ -253,15 +267,15 @@ def format_table(results: Sequence[BenchmarkResult], *, markdown: bool = False) 
     Returns:
         The table as a string (no trailing newline).
     """
-    header = ["benchmark", "estimator", "AUC@5", "AUC@10", "AUC@20", "median (deg)",
+    header = ["benchmark", "estimator", "settings", "AUC@5", "AUC@10", "AUC@20", "median (deg)",
               "failures", "ms/pair"]
     rows = []
     for r in results:
         auc = r.auc
-        rows.append([r.benchmark, r.estimator, *(f"{100 * auc[t]:.2f}" for t in THRESHOLDS),
+        rows.append([r.benchmark, r.estimator, format_settings(r.settings), *(f"{100 * auc[t]:.2f}" for t in THRESHOLDS),
                      _fmt(r.median_error, ".2f"), str(r.failures), _fmt(r.ms_per_pair, ".1f")])
     widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
-    left = {0, 1}
+    left = {0, 1, 2}
 
     def line(cells: list[str]) -> str:
         parts = [c.ljust(w) if i in left else c.rjust(w)

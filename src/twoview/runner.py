@@ -57,6 +57,7 @@ def run_record(cfg: DictConfig) -> dict[str, Any]:
     return {"git_commit": commit, "git_dirty": dirty, "seed": cfg.get("seed"),
             "data_hash": hashlib.sha256(data_json.encode()).hexdigest()[:16],
             "task": cfg.get("task_name"), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
             "python": platform.python_version(), "host": platform.node()}
 
 
@@ -71,6 +72,26 @@ def output_dir(cfg: DictConfig) -> Path:
     return path
 
 
+def pin_threads(cfg: DictConfig) -> None:
+    """Set torch's intra-op CPU threads to ``cfg.num_threads`` (null: leave torch's default).
+
+    Training results are bit-for-bit reproducible only for a fixed thread count: some CPU
+    kernels split their reductions by thread, so 1 and 2 threads give different losses
+    from the first step on. torch's default follows ``OMP_NUM_THREADS`` or the core count,
+    i.e. the shell and the machine, hence a fixed value in the config. CPU load itself does
+    not change the results (OpenMP's dynamic thread adjustment is off by default).
+
+    Raises:
+        UsageError: when ``num_threads`` is not a positive integer.
+    """
+    n = cfg.get("num_threads")
+    if n is None:
+        return
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise UsageError(f"num_threads must be a positive integer or null, got {n!r}")
+    torch.set_num_threads(n)
+
+
 def train(cfg: DictConfig) -> float | None:
     """Fit the configured module, then (optionally) compare all estimators.
 
@@ -78,6 +99,7 @@ def train(cfg: DictConfig) -> float | None:
     """
     if "WANDB_MODE" not in os.environ and wandb_offline():
         os.environ["WANDB_MODE"] = "offline"
+    pin_threads(cfg)
     L.seed_everything(cfg.seed, workers=True)
     out = output_dir(cfg)
     _save_run_record(cfg, out)
@@ -293,6 +315,7 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
     (or of each of ``compare_benchmarks`` when set), in one run (checkpoints from
     ``checkpoints={name: path}``).
     """
+    pin_threads(cfg)
     if cfg.get("compare"):
         checkpoints = dict(cfg.get("checkpoints") or {})
         if cfg.get("ckpt"):

@@ -12,7 +12,7 @@ from twoview.data import SyntheticTwoView
 from twoview.estimators import Estimator, EstimatorResult, build
 from twoview.evaluation import BenchmarkResult, evaluate, format_table, load_results
 
-SCHEMA = {"benchmark", "estimator", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
+SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
           "failures", "per_pair"}
 
 
@@ -29,10 +29,10 @@ class AlwaysFails(Estimator):
 
 
 def test_evaluate_schema_and_lengths(tiny):
-    res = evaluate(build("magsac_px"), tiny, max_pairs=4, progress=False)
+    res = evaluate(build("magsac_px", threshold_px=0.8), tiny, max_pairs=4, progress=False)
     assert (res.benchmark, res.estimator, res.n_pairs) == ("synthetic_easy", "magsac_px", 4)
     d = res.to_json_dict()
-    assert set(d) == SCHEMA
+    assert set(d) == SCHEMA and d["settings"] == {"threshold_px": 0.8}
     assert d["n_pairs"] == len(d["per_pair"]) == 4
     assert [p["id"] for p in d["per_pair"]] == [f"synthetic_easy/{i:06d}" for i in range(4)]
     assert all(set(p) == {"id", "err_R", "err_t", "time_s"} for p in d["per_pair"])
@@ -93,6 +93,29 @@ def test_json_round_trip_with_inf(tmp_path):
     bad = {k: v for k, v in res.to_json_dict().items() if k != "per_pair"}
     with pytest.raises(ValueError, match="per_pair"):
         BenchmarkResult.from_json_dict(bad)
+
+
+def test_settings_round_trip_and_old_files_without_them(tiny, tmp_path):
+    res = evaluate(build("ihls"), tiny, max_pairs=2, progress=False)
+    assert res.settings == {"init": "magsac", "magsac_threshold_px": 1.0}
+    back = load_results(res.write_json(tmp_path / "r.json"))
+    assert back.settings == res.settings
+    old = {k: v for k, v in res.to_json_dict().items() if k != "settings"}
+    assert BenchmarkResult.from_json_dict(old).settings == {}
+
+
+def test_format_table_shows_each_estimators_settings():
+    rows = [BenchmarkResult("hard", "poselib", settings={"threshold_px": 2.0}, per_pair=[
+        {"id": "a", "err_R": 0.5, "err_t": 0.7, "time_s": 0.005}]),
+        BenchmarkResult("hard", "lsq", per_pair=[
+            {"id": "a", "err_R": 9.0, "err_t": 0.7, "time_s": 0.005}])]
+    lines = format_table(rows).splitlines()
+    assert lines[0].split()[:3] == ["benchmark", "estimator", "settings"]
+    assert lines[2].split()[:4] == ["hard", "poselib", "threshold_px=2",
+                                    f"{100 * rows[0].auc[5]:.2f}"]
+    assert lines[3].split()[:3] == ["hard", "lsq", "0.00"]  # no settings: an empty cell
+    md = format_table(rows, markdown=True).splitlines()
+    assert "| threshold_px=2 |" in md[2] and len({len(line) for line in md}) == 1
 
 
 def test_format_table_rows():

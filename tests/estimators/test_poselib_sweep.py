@@ -1,4 +1,5 @@
-"""scripts/sweep_threshold.py: validation stream only, benchmark settings, table and JSON."""
+"""scripts/sweep_threshold.py: validation stream only, benchmark settings, the estimator's
+config, the bootstrap, table and JSON."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from twoview.data import SPLITS
@@ -63,3 +65,30 @@ def test_sweep_prints_a_table_and_writes_json(tmp_path: Path,
     assert record["chosen"] in (0.5, 2.0) and f"= {record['chosen']:g}" in stdout
     assert record["command"].startswith("python scripts/sweep_threshold.py --estimator")
     assert all(0 <= r["auc@5"] <= r["auc@10"] <= r["auc@20"] <= 100 for r in record["rows"])
+    assert all(r["auc@5_std"] >= 0 for r in record["rows"])
+    assert sum(r["win_rate"] for r in record["rows"]) == pytest.approx(1.0)
+    assert "bootstrap over pairs" in stdout and record["rule"] == _module().RULE
+
+
+def test_the_estimator_is_built_from_its_config_with_one_override() -> None:
+    mod = _module()
+    est = mod.build_from_config("poselib", "threshold_px", 0.75)
+    assert est.threshold_px == 0.75 and est.seed == 0 and est.min_iterations == 1000
+    ihls = mod.build_from_config("ihls", "magsac_threshold_px", 3.0)
+    assert ihls.magsac_threshold_px == 3.0 and ihls.init == "magsac"
+    with pytest.raises(ValueError, match="no parameter 'threshold'"):
+        mod.build_from_config("magsac_px", "threshold", 1.0)
+
+
+def test_bootstrap_std_and_win_rate() -> None:
+    mod = _module()
+    rng = np.random.default_rng(1)
+    good = rng.uniform(0, 3, 100)
+    errors = np.stack([good, good + 4.0, np.full(100, np.inf)])  # second always worse
+    std, win = mod.bootstrap([1.0, 2.0, 3.0], errors, resamples=200)
+    assert win.tolist() == [1.0, 0.0, 0.0]
+    assert std[0] > 0 and std[2] == 0  # all failures: AUC 0 in every resample
+    tied = np.stack([good, good])  # equal AUCs: the rule takes the smaller value
+    assert mod.bootstrap([2.0, 1.0], tied, resamples=50)[1].tolist() == [0.0, 1.0]
+    with pytest.raises(ValueError, match="errors must be"):
+        mod.bootstrap([1.0], errors)

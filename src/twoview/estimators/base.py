@@ -117,6 +117,26 @@ class Estimator:
 
     name: str = "base"
     min_matches: int = 5
+    reported: tuple[str, ...] = ()
+    """Attributes that results tables report (a threshold, a test-time knob); a dotted name
+    such as ``"head.eval_iterations"`` reads an attribute of an attribute."""
+
+    def settings(self) -> dict[str, Any]:
+        """``{name: value}`` of the :attr:`reported` attributes, keyed by their last part.
+
+        Raises:
+            AttributeError: naming the estimator, when a reported attribute is missing.
+        """
+        out: dict[str, Any] = {}
+        for path in self.reported:
+            obj: Any = self
+            for part in path.split("."):
+                if not hasattr(obj, part):
+                    raise AttributeError(f"estimator {self.name!r} reports {path!r}, "
+                                         "which it does not have")
+                obj = getattr(obj, part)
+            out[path.rsplit(".", 1)[-1]] = obj
+        return out
 
     def __call__(
         self, x0: Any, x1: Any, K0: Any, K1: Any, tau: Any = None

@@ -119,6 +119,7 @@ class GradRansacEstimator(Estimator):
 
     name = "gradransac"
     min_matches = 8
+    reported = ("threshold_px", "sampler")
 
     def __init__(
         self, head: nn.Module, device: str | torch.device = "cpu", threshold_px: float = 1.0,

@@ -130,6 +130,7 @@ class IHLSEstimator(Estimator):
 
     name = "ihls"
     min_matches = 8
+    reported = ("init", "magsac_threshold_px")
 
     def __init__(
         self,

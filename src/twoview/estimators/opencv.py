@@ -110,6 +110,7 @@ class _KNormalizedEssential(Estimator):
 
     method: int = cv2.RANSAC
     min_matches = 5
+    reported = ("threshold_px",)
 
     def __init__(
         self, threshold_px: float, prob: float, max_iters: int, reuse_mask: bool
@@ -219,6 +220,7 @@ class MagsacPxEstimator(Estimator):
 
     name = "magsac_px"
     min_matches = 5
+    reported = ("threshold_px",)
 
     def __init__(self, threshold_px: float = 1.0, prob: float = 0.99999) -> None:
         if not threshold_px > 0:

@@ -69,6 +69,7 @@ class PoseLibEstimator(Estimator):
 
     name = "poselib"
     min_matches = 5
+    reported = ("threshold_px",)
 
     def __init__(
         self, threshold_px: float = 1.0, max_iterations: int = 100000,

@@ -14,11 +14,17 @@ every results file under the directory (eval.py's ``results.json`` and train.py'
   written only when the variable takes several values across runs;
 * ``implicit_vs_unrolled.png``: memory and time bars from the JSON of
   ``benchmarks/ihls.py`` / ``benchmarks/train_step.py`` found under the dir or passed with
-  ``--bench``.
+  ``--bench``;
+* ``seeds.md``: mean ± std over training seeds of the runs that differ only in ``seed``
+  (``python train.py -m seed=0,1,2``), written when some row has several seeds;
+* ``sweeps.md`` and ``threshold_sweeps.png``: AUC@5 against each classic estimator's
+  threshold on the validation stream, from the ``scripts/sweep_threshold.py`` JSON in the
+  dir itself or passed with ``--sweeps`` (files or directories, e.g. ``conf/protocol``).
 
 The package: :mod:`~twoview.report.records` reads the files into rows,
-:mod:`~twoview.report.tables` and :mod:`~twoview.report.plots` draw them; this module
-writes them all.
+:mod:`~twoview.report.tables` and :mod:`~twoview.report.plots` draw them,
+:mod:`~twoview.report.seeds` aggregates seeds, :mod:`~twoview.report.sweeps` reads and draws
+the validation sweeps; this module writes them all.
 
 Example:
     >>> paths = write_report("multirun/train/2025-01-01_00-00-00_000000")
@@ -45,28 +51,34 @@ from twoview.report.records import (
     load_record,
     rows_by_benchmark,
 )
+from twoview.report.seeds import aggregate_seeds, format_seeds
+from twoview.report.sweeps import format_sweeps, load_sweeps, plot_sweeps
 from twoview.report.tables import format_latex, format_markdown
 
-__all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_latex",
-           "format_markdown", "load_record", "main", "rows_by_benchmark", "write_report"]
+__all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "aggregate_seeds", "collect",
+           "format_latex", "format_markdown", "format_seeds", "format_sweeps", "load_record",
+           "load_sweeps", "main", "plot_sweeps", "rows_by_benchmark", "write_report"]
 
 
 def write_report(root: str | Path, out: str | Path | None = None,
-                 bench: Sequence[str | Path] = ()) -> dict[str, Path]:
+                 bench: Sequence[str | Path] = (),
+                 sweeps: Sequence[str | Path] = ()) -> dict[str, Path]:
     """Collect the results under ``root`` and write the tables and plots.
 
     Args:
-        root: a run or multirun directory.
+        root: a run or multirun directory (or a directory of sweep JSON only).
         out: output directory (default ``<root>/report``).
         bench: extra ``benchmarks/ihls.py`` / ``train_step.py`` JSON files.
+        sweeps: ``scripts/sweep_threshold.py`` JSON files or directories of them (those
+            directly in ``root`` are always read).
 
     Returns:
         ``{file name: path}`` of every file written.
 
     Raises:
         FileNotFoundError: when ``root`` or a ``bench`` file does not exist.
-        ValueError: when no results file is found, a results file lacks a field, or a
-            ``bench`` file is not a benchmark JSON.
+        ValueError: when neither a results file nor a sweep is found, a results file
+            lacks a field, or a ``bench`` or ``sweeps`` file is not of its kind.
     """
     root = Path(root)
     out_dir = Path(out) if out is not None else root / "report"
@@ -77,14 +89,28 @@ def write_report(root: str | Path, out: str | Path | None = None,
             raise ValueError(f"{path}: not a benchmarks/ihls.py or train_step.py JSON "
                              "(no 'backward' or 'rows' list)")
         bench_data.append((path, data))
-    if not records:
-        raise ValueError(f"{root}: no results files (results.json or final_eval/*/*.json)")
-    rows_by = rows_by_benchmark(records)
+    sweep_data = load_sweeps([root, *sweeps])
+    if not records and not sweep_data:
+        raise ValueError(f"{root}: no results files (results.json or final_eval/*/*.json) "
+                         "and no sweep JSON")
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = {"results.md": out_dir / "results.md", "results.tex": out_dir / "results.tex"}
-    written["results.md"].write_text(format_markdown(rows_by))
-    written["results.tex"].write_text(format_latex(rows_by))
-    written.update(plot_all(rows_by, bench_data, out_dir))
+    written: dict[str, Path] = {}
+    if records:
+        seeds_by = aggregate_seeds(records)  # before labelling: rows_by_benchmark sorts
+        rows_by = rows_by_benchmark(records)
+        written["results.md"] = out_dir / "results.md"
+        written["results.tex"] = out_dir / "results.tex"
+        written["results.md"].write_text(format_markdown(rows_by))
+        written["results.tex"].write_text(format_latex(rows_by))
+        written.update(plot_all(rows_by, bench_data, out_dir))
+        if any(len(row.seeds) > 1 for rows in seeds_by.values() for row in rows):
+            written["seeds.md"] = out_dir / "seeds.md"
+            written["seeds.md"].write_text(format_seeds(seeds_by))
+    if sweep_data:
+        written["sweeps.md"] = out_dir / "sweeps.md"
+        written["sweeps.md"].write_text(format_sweeps(sweep_data))
+        written["threshold_sweeps.png"] = plot_sweeps(sweep_data,
+                                                      out_dir / "threshold_sweeps.png")
     return written
 
 
@@ -96,12 +122,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="default: <dir>/report")
     parser.add_argument("--bench", type=Path, action="append", default=[],
                         help="a benchmarks/ihls.py or train_step.py JSON (repeatable)")
+    parser.add_argument("--sweeps", type=Path, action="append", default=[],
+                        help="a scripts/sweep_threshold.py JSON or a directory of them, "
+                             "e.g. conf/protocol (repeatable)")
     args = parser.parse_args(argv)
     try:
-        written = write_report(args.dir, args.out, args.bench)
+        written = write_report(args.dir, args.out, args.bench, args.sweeps)
     except (ValueError, FileNotFoundError, json.JSONDecodeError, yaml.YAMLError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    if "seeds.md" in written:
+        print(written["seeds.md"].read_text())
     for path in written.values():
         print(f"wrote {path}")
     return 0

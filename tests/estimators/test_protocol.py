@@ -1,0 +1,72 @@
+"""The protocol: every classic estimator's threshold in its config is the `chosen` value of
+the committed validation sweep (conf/protocol/<name>.json), and the config names the sweep's
+command; results report the threshold."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+REPO = Path(__file__).resolve().parents[2]
+CONF = REPO / "conf"
+SCRIPT = REPO / "scripts" / "sweep_threshold.py"
+SWEPT = {"ransac": "threshold_px", "magsac_px": "threshold_px", "poselib": "threshold_px",
+         "ihls": "magsac_threshold_px"}
+"""Estimator config -> the parameter chosen on the validation stream."""
+
+
+def _sweep_module():
+    spec = importlib.util.spec_from_file_location("sweep_threshold", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _record(name: str) -> dict:
+    path = CONF / "protocol" / f"{name}.json"
+    assert path.exists(), f"{path} missing: run the command in conf/estimator/{name}.yaml"
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("name", sorted(SWEPT))
+def test_config_value_is_the_sweeps_choice(name: str) -> None:
+    record = _record(name)
+    cfg = OmegaConf.load(CONF / "estimator" / f"{name}.yaml")
+    assert record["estimator"] == name and record["param"] == SWEPT[name]
+    assert float(cfg[SWEPT[name]]) == record["chosen"]
+    assert record["chosen"] == _sweep_module().choose(record["rows"])  # the documented rule
+    assert record["chosen"] in [r["value"] for r in record["rows"]]
+
+
+@pytest.mark.parametrize("name", sorted(SWEPT))
+def test_sweep_is_on_validation_and_its_command_is_in_the_config(name: str) -> None:
+    record = _record(name)
+    assert record["split"] == "val" and record["preset"] == "synthetic_hard"
+    assert record["num_pairs"] == 200 and record["bootstrap"] > 0
+    assert f"--out conf/protocol/{name}.json" in record["command"]
+    text = (CONF / "estimator" / f"{name}.yaml").read_text()
+    assert record["command"] in text, f"conf/estimator/{name}.yaml must name its sweep command"
+
+
+def test_every_committed_sweep_belongs_to_a_swept_config() -> None:
+    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == set(SWEPT)
+
+
+@pytest.mark.parametrize("name", sorted(SWEPT))
+def test_the_estimator_reports_the_chosen_value(name: str) -> None:
+    est = _sweep_module().build_from_config(name, SWEPT[name], 0.6)
+    assert est.settings()[SWEPT[name]] == 0.6
+
+
+def test_settings_name_a_missing_attribute() -> None:
+    from twoview.estimators import build
+
+    est = build("lsq")
+    assert est.settings() == {}
+    est.reported = ("head.eval_iterations",)
+    with pytest.raises(AttributeError, match="'lsq' reports 'head.eval_iterations'"):
+        est.settings()
