@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
-SCHEMA = {"benchmark", "estimator", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
+SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
           "failures", "per_pair"}
 TINY_DATA = [
     "data.train.num_pairs=8", "data.val.num_pairs=4", "data.batch_size=4",
@@ -64,6 +65,17 @@ def test_eval_writes_results_json(tmp_path: Path, estimator: str) -> None:
     assert result["estimator"] == estimator and result["n_pairs"] == 3
     assert len(result["per_pair"]) == 3
     assert set(result["per_pair"][0]) == {"id", "err_R", "err_t", "time_s"}
+    # the estimator's threshold as its config sets it, in the JSON and in the printed table
+    cfg = yaml.safe_load((ROOT / "conf" / "estimator" / f"{estimator}.yaml").read_text())
+    param = {"lsq": None, "ihls": "magsac_threshold_px"}.get(estimator, "threshold_px")
+    if param is None:
+        assert result["settings"] == {}
+    else:
+        value = cfg.get(param, 5.0)  # magsac: its constructor's 5 px
+        assert result["settings"][param] == value
+        assert f"{param}={value:g}" in proc.stdout
+    record = json.loads((tmp_path / "run_record.json").read_text())
+    assert record["torch_threads"] == 2  # conf/eval.yaml's num_threads, not the shell's
     assert 0.0 <= result["auc@5"] <= result["auc@10"] <= result["auc@20"] <= 1.0
     assert estimator in proc.stdout
 
