@@ -272,7 +272,8 @@ def format_table(results: Sequence[BenchmarkResult], *, markdown: bool = False) 
     rows = []
     for r in results:
         auc = r.auc
-        rows.append([r.benchmark, r.estimator, format_settings(r.settings), *(f"{100 * auc[t]:.2f}" for t in THRESHOLDS),
+        rows.append([r.benchmark, r.estimator, format_settings(r.settings),
+                     *(f"{100 * auc[t]:.2f}" for t in THRESHOLDS),
                      _fmt(r.median_error, ".2f"), str(r.failures), _fmt(r.ms_per_pair, ".1f")])
     widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
     left = {0, 1, 2}

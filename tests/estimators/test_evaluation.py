@@ -12,8 +12,8 @@ from twoview.data import SyntheticTwoView
 from twoview.estimators import Estimator, EstimatorResult, build
 from twoview.evaluation import BenchmarkResult, evaluate, format_table, load_results
 
-SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
-          "failures", "per_pair"}
+SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20",
+          "median_error", "failures", "per_pair"}
 
 
 @pytest.fixture(scope="module")

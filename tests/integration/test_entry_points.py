@@ -13,8 +13,8 @@ import torch
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
-SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
-          "failures", "per_pair"}
+SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20",
+          "median_error", "failures", "per_pair"}
 TINY_DATA = [
     "data.train.num_pairs=8", "data.val.num_pairs=4", "data.batch_size=4",
     "data.train.num_matches=[64,96]", "data.train.max_matches=96",

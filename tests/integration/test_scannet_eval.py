@@ -12,8 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT.parent / "shared/data/scannet1500_sample"
-SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20", "median_error",
-          "failures", "per_pair"}
+SCHEMA = {"benchmark", "estimator", "settings", "n_pairs", "auc@5", "auc@10", "auc@20",
+          "median_error", "failures", "per_pair"}
 
 
 def _eval(*args: str) -> subprocess.CompletedProcess:
