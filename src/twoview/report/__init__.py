@@ -96,7 +96,7 @@ def write_report(root: str | Path, out: str | Path | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     if records:
-        seeds_by = aggregate_seeds(records)  # before labelling: rows_by_benchmark sorts
+        seeds_by = aggregate_seeds(records)
         rows_by = rows_by_benchmark(records)
         written["results.md"] = out_dir / "results.md"
         written["results.tex"] = out_dir / "results.tex"
