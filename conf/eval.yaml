@@ -23,6 +23,9 @@ seed: 0
 # checkpoint of a trained GeometryHeadModule, needed by estimator=learned
 ckpt: null
 progress: true
+# pairs per estimate_batch call: the learned estimator runs them together (same poses as
+# one at a time); per-pair estimators loop over them
+batch_size: 32
 # image benchmarks (scannet1500, megadepth1500): data.root and data.index (conf/data/paths);
 # see data/README.md. Synthetic benchmarks ignore data and matcher.
 

@@ -43,6 +43,8 @@ final_eval:
   enabled: true
   benchmarks: [synthetic_easy, synthetic_hard]
   max_pairs: 200
+  # pairs per estimate_batch call (learned estimators batch them; see conf/eval.yaml)
+  batch_size: 32
   estimators: [ransac, magsac, magsac_px, poselib, lsq, ihls, learned]
   # checkpoints of other learned estimators to include, e.g. {dfe: PATH}
   checkpoints: {}

@@ -140,7 +140,8 @@ def evaluate_row(cfg: DictConfig, out: Path) -> float:
              cfg.benchmark.name)
     dataset = _benchmark_dataset(cfg.benchmark, max_pairs, progress=cfg.get("progress", True))
     result = evaluate(estimator, dataset, max_pairs=max_pairs, benchmark=cfg.benchmark.name,
-                      desc=f"{cfg.benchmark.name}/{estimator.name}")
+                      desc=f"{cfg.benchmark.name}/{estimator.name}",
+                      batch_size=int((cfg.get("final_eval") or {}).get("batch_size", 1)))
     result.write_json(out / "final_eval" / cfg.benchmark.name / f"{estimator.name}.json")
     print("\n" + format_table([result]))
     return float(result.auc[5])
@@ -211,12 +212,17 @@ def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
     if ckpt is not None:
         checkpoints.setdefault("learned", ckpt)
     return compare(cfg.final_eval.benchmarks, cfg.final_eval.estimators, checkpoints,
-                   cfg.final_eval.max_pairs, out / "final_eval", context=cfg)
+                   cfg.final_eval.max_pairs, out / "final_eval", context=cfg,
+                   batch_size=int(cfg.final_eval.get("batch_size", 1)))
 
 
 def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
-            max_pairs: int | None, out: Path, context: DictConfig | None = None) -> list[Any]:
+            max_pairs: int | None, out: Path, context: DictConfig | None = None,
+            batch_size: int = 1) -> list[Any]:
     """Run each estimator on each benchmark (the same pairs), write JSONs and a table.
+
+    ``batch_size`` pairs go to each ``estimate_batch`` call (estimators that batch, e.g.
+    ``learned``, run them together; the others loop over them one at a time).
 
     Each estimator is built from its config, conf/estimator/<name>.yaml. Those that need a
     checkpoint (:func:`twoview.estimators.requires_checkpoint`) take it from
@@ -234,7 +240,8 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
                     continue
                 est_cfg.ckpt = checkpoints[est_name]
             result = evaluate(build_estimator(est_cfg), dataset, max_pairs=max_pairs,
-                              desc=f"{bench_name}/{est_name}", benchmark=bench_name)
+                              desc=f"{bench_name}/{est_name}", benchmark=bench_name,
+                              batch_size=batch_size)
             result.write_json(out / bench_name / f"{est_name}.json")
             results.append(result)
     print("\n" + format_table(results))
@@ -300,13 +307,15 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
         _save_run_record(cfg, output_dir(cfg))
         benchmarks = cfg.get("compare_benchmarks") or [cfg.benchmark.name]
         return compare(benchmarks, cfg.compare, checkpoints,
-                       cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare", context=cfg)
+                       cfg.benchmark.get("max_pairs"), output_dir(cfg) / "compare", context=cfg,
+                       batch_size=int(cfg.get("batch_size", 1)))
 
     estimator = build_estimator(cfg.estimator)
     dataset = _benchmark_dataset(cfg.benchmark, cfg.benchmark.get("max_pairs"),
                                  progress=cfg.get("progress", True))
     result = evaluate(estimator, dataset, max_pairs=cfg.benchmark.get("max_pairs"),
-                      progress=cfg.get("progress", True), benchmark=cfg.benchmark.name)
+                      progress=cfg.get("progress", True), benchmark=cfg.benchmark.name,
+                      batch_size=int(cfg.get("batch_size", 1)))
     print("\n" + format_table([result]))
     path = output_dir(cfg) / "results.json"
     _save_run_record(cfg, output_dir(cfg))

@@ -17,7 +17,14 @@ from twoview.estimators import (
     build,
 )
 from twoview.geometry import relative_pose_error
-from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
+from twoview.models import (
+    INIT_CHANNELS,
+    REF_CHANNELS,
+    GeometryHead,
+    GuidedHypothesisInit,
+    IHLSSolver,
+    WeightNet,
+)
 
 CLASSIC = ("ransac", "magsac", "magsac_px", "lsq", "ihls")
 ROBUST = ("ransac", "magsac", "magsac_px", "ihls")
@@ -298,6 +305,49 @@ def test_learned_batched_and_per_pair():
         np.testing.assert_allclose(single.inliers, res.inliers, atol=1e-6)
     with pytest.raises(ValueError, match="tau"):
         est(batch["x0"][0], batch["x1"][0], batch["K0"][0], batch["K1"][0])
+
+
+def _guided_head() -> GeometryHead:
+    torch.manual_seed(0)
+    return GeometryHead(
+        WeightNet(INIT_CHANNELS, (16,)), WeightNet(REF_CHANNELS, (16,)),
+        IHLSSolver(max_iters=200), iterations=1,
+        init=GuidedHypothesisInit(eval_num_hypotheses=64, score_points=96),
+    )
+
+
+def test_learned_batches_equal_one_at_a_time():
+    """A batch (chunked, padded, reordered by size) gives each pair its one-at-a-time pose.
+
+    The weight nets run in float32 and their context normalisation sums over the chunk's
+    (zero-padded) length, so gamma agrees to float32 rounding, not bit for bit; the poses
+    then agree far below 1e-6 degrees on well-posed pairs.
+    """
+    est = build("learned", head=_guided_head())
+    est.chunk_pairs = 2  # several chunks of different lengths
+    ds = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=5, num_matches=(64, 160))
+    items = [ds[i] for i in range(5)]
+    batched = est.estimate_batch(collate_pairs(items))
+    for item, res in zip(items, batched, strict=True):
+        single = est.estimate_batch(collate_pairs([item]))[0]
+        assert res.success and single.success
+        np.testing.assert_allclose(res.inliers, single.inliers, atol=1e-6)
+        # angles by the chord (arccos of a trace loses half the digits near 0)
+        rot = 2 * np.degrees(np.arcsin(np.linalg.norm(res.R - single.R) / (2 * np.sqrt(2))))
+        trans = 2 * np.degrees(np.arcsin(np.linalg.norm(res.t - single.t) / 2))
+        assert max(rot, trans) < 1e-6
+    assert all(r.time_s == batched[0].time_s for r in batched)  # batch time / batch size
+
+
+def test_learned_test_time_knobs_set_the_head():
+    head = _guided_head()
+    est = build("learned", head=head, num_hypotheses=32, score_points=48, eval_iterations=3)
+    assert (head.init.eval_num_hypotheses, head.init.score_points) == (32, 48)
+    assert head.eval_iterations == 3 and est.head is head
+    with pytest.raises(ValueError, match="num_hypotheses"):
+        build("learned", head=_guided_head(), num_hypotheses=0)
+    with pytest.raises(ValueError, match="guided start"):
+        build("learned", head=_tiny_head(), num_hypotheses=64)
 
 
 def test_learned_pose_polish_option():

@@ -135,3 +135,48 @@ def test_head_with_guided_init_trains_both_nets() -> None:
         grads = [q.grad for q in net.parameters() if q.grad is not None]
         assert grads and all(bool(torch.isfinite(g).all()) for g in grads)
         assert sum(float(g.abs().sum()) for g in grads) > 0
+
+
+def _padded(pairs: list[dict], n: int) -> dict:
+    """Stack single-pair dicts, zero-padded (mask False) to n matches."""
+    out = {}
+    for key in ("x0", "x1", "gamma", "mask"):
+        rows = []
+        for p in pairs:
+            v = p[key][0]
+            pad = torch.zeros((n - v.shape[0], *v.shape[1:]), dtype=v.dtype)
+            rows.append(torch.cat([v, pad]))
+        out[key] = torch.stack(rows)
+    return out
+
+
+def test_eval_samples_do_not_depend_on_the_batch_or_its_padding() -> None:
+    """A pair gets the same hypotheses, scoring subset and F_0 alone or in a padded batch."""
+    pairs = [_pair_with_second_motion(s) for s in (5, 6, 7)]
+    for p, k in zip(pairs, (400, 300, 350), strict=True):  # different match counts
+        for key in ("x0", "x1", "gamma", "mask"):
+            p[key] = p[key][:, :k]
+    init = GuidedHypothesisInit(eval_num_hypotheses=200, score_points=320).eval()
+    batch = _padded(pairs, 420)
+    c0, c1, T0, T1 = _frame(batch)
+    zero = torch.zeros((), dtype=f64)
+    c0 = torch.where(batch["mask"][..., None], c0, zero)
+    c1 = torch.where(batch["mask"][..., None], c1, zero)
+    Fb, ib = init(c0, c1, T0, T1, batch["x0"], batch["x1"], batch["gamma"], batch["mask"])
+    for i, p in enumerate(pairs):
+        Fs, is_ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+        k = p["mask"].shape[1]
+        assert torch.equal(is_[0], ib[i, :k]) and not bool(ib[i, k:].any())
+        torch.testing.assert_close(Fs[0], Fb[i], rtol=0, atol=1e-10)
+
+
+def test_training_draws_from_the_global_generator() -> None:
+    p = _pair_with_second_motion(8)
+    init = GuidedHypothesisInit(num_hypotheses=16, score_points=64).train()
+    torch.manual_seed(1)
+    Fa, _ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+    torch.manual_seed(1)
+    Fb, _ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+    torch.manual_seed(2)
+    Fc, _ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+    assert torch.equal(Fa, Fb) and not torch.equal(Fa, Fc)

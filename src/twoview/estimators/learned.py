@@ -54,15 +54,27 @@ class LearnedEstimator(Estimator):
         polish_iterations: pose-polish steps (0: the unpolished pose of the head's F_M).
         polish_kernel_px: Cauchy scale of the polish in pixels, > 0 (None: plain least
             squares).
+        num_hypotheses: if given, the eval-mode hypothesis count of the head's guided start
+            (sets ``head.init.eval_num_hypotheses``); None keeps the head's own setting.
+        score_points: if given, the matches per pair that score the hypotheses (sets
+            ``head.init.score_points``); None keeps the head's own setting.
+
+    A batch is run in chunks of at most ``chunk_pairs`` pairs of similar match counts, each
+    cut to its longest pair's valid matches (valid matches moved first, in order), so little
+    time goes to padding. The head's eval mode is batch-invariant (see
+    :class:`~twoview.models.GuidedHypothesisInit`), so a pair gets the same pose in any
+    batch as alone, up to floating-point summation order.
     """
 
     name = "learned"
+    chunk_pairs = 4
     min_matches = 8
 
     def __init__(
         self, head: nn.Module, device: str | torch.device = "cpu", mode: str = "fundamental",
         inlier_threshold: float = 0.5, eval_iterations: int | None = None,
         polish_iterations: int = 10, polish_kernel_px: float | None = 1.0,
+        num_hypotheses: int | None = None, score_points: int | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
@@ -75,6 +87,18 @@ class LearnedEstimator(Estimator):
         if int(polish_iterations) < 0 or not (polish_kernel_px is None or polish_kernel_px > 0):
             raise ValueError("learned: polish_iterations must be >= 0 and polish_kernel_px > 0 "
                              f"or None; got {polish_iterations} and {polish_kernel_px}")
+        for knob, value in (("eval_num_hypotheses", num_hypotheses),
+                            ("score_points", score_points)):
+            if value is None:
+                continue
+            init = getattr(head, "init", None)
+            if init is None or not hasattr(init, knob):
+                raise ValueError(f"learned: {knob} needs a head with a guided start "
+                                 "(model/init=guided)")
+            if int(value) < (8 if knob == "score_points" else 1):
+                raise ValueError(f"learned: {knob} must be >= "
+                                 f"{8 if knob == 'score_points' else 1}; got {value}")
+            setattr(init, knob, int(value))
         self.polish_iterations = int(polish_iterations)
         self.polish_kernel_px = None if polish_kernel_px is None else float(polish_kernel_px)
         self.device = torch.device(device)
@@ -87,6 +111,7 @@ class LearnedEstimator(Estimator):
         cls, path: str | Path, device: str | torch.device = "cpu", mode: str = "fundamental",
         inlier_threshold: float | None = None, eval_iterations: int | None = None,
         polish_iterations: int | None = None, polish_kernel_px: float | None = None,
+        num_hypotheses: int | None = None, score_points: int | None = None,
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
@@ -96,7 +121,8 @@ class LearnedEstimator(Estimator):
             mode: see the class docstring.
             inlier_threshold: None uses the module's ``inlier_threshold`` hyperparameter
                 (0.5 when absent).
-            eval_iterations: see the class docstring.
+            eval_iterations, num_hypotheses, score_points: see the class docstring (None:
+                the checkpoint's head settings).
             polish_iterations, polish_kernel_px: None uses the module's hyperparameters
                 (10 and 1.0 when absent), so eval polishes as validation did.
 
@@ -117,7 +143,8 @@ class LearnedEstimator(Estimator):
             polish_kernel_px = hparams.get("polish_kernel_px", 1.0)
         est = cls(head, device=device, mode=mode, inlier_threshold=inlier_threshold,
                   eval_iterations=eval_iterations, polish_iterations=polish_iterations,
-                  polish_kernel_px=polish_kernel_px)
+                  polish_kernel_px=polish_kernel_px, num_hypotheses=num_hypotheses,
+                  score_points=score_points)
         est.checkpoint = str(path)
         return est
 
@@ -132,7 +159,36 @@ class LearnedEstimator(Estimator):
         self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor,
         tau_schema: Any = None,
     ) -> list[EstimatorResult]:
-        """Batched forward + pose. Inputs (B, N, .) on any device; see estimate_batch."""
+        """Batched forward + pose. Inputs (B, N, .) on any device; see estimate_batch.
+
+        Pairs are sorted by their valid-match count and run ``chunk_pairs`` at a time, each
+        chunk cut to its longest pair (valid matches first, in their order)."""
+        mask = mask.bool()
+        counts = mask.sum(1)
+        order = torch.argsort(counts, stable=True).tolist()
+        results: list[EstimatorResult | None] = [None] * len(order)
+        for start in range(0, len(order), self.chunk_pairs):
+            rows = torch.tensor(order[start:start + self.chunk_pairs])
+            n = max(int(counts[rows].max()), self.min_matches)
+            cols = torch.argsort((~mask[rows]).to(torch.int8), dim=1, stable=True)[:, :n]
+            schema = tau_schema
+            if isinstance(tau_schema, list) and not all(isinstance(c, str) for c in tau_schema):
+                schema = [tau_schema[i] for i in rows.tolist()]
+
+            def take(t: Tensor, r: Tensor = rows, c: Tensor = cols) -> Tensor:
+                return torch.take_along_dim(t[r], c.view(*c.shape, *([1] * (t.ndim - 2))), 1)
+
+            chunk = self._run_chunk(take(x0), take(x1), take(tau), take(mask), K0[rows],
+                                    K1[rows], schema)
+            for i, res in zip(rows.tolist(), chunk, strict=True):
+                results[i] = res
+        return results  # type: ignore[return-value]
+
+    def _run_chunk(
+        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor,
+        tau_schema: Any = None,
+    ) -> list[EstimatorResult]:
+        """One head forward + pose on (B, N, .) inputs."""
         dev, f64 = self.device, torch.float64
         x0, x1 = x0.to(dev, f64), x1.to(dev, f64)
         K0, K1 = K0.to(dev, f64), K1.to(dev, f64)
@@ -233,6 +289,7 @@ def build_learned(
     device: str | torch.device = "cpu", mode: str = "fundamental",
     inlier_threshold: float | None = None, eval_iterations: int | None = None,
     polish_iterations: int | None = None, polish_kernel_px: float | None = None,
+    num_hypotheses: int | None = None, score_points: int | None = None,
 ) -> LearnedEstimator:
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
@@ -248,9 +305,12 @@ def build_learned(
                                                 inlier_threshold=inlier_threshold,
                                                 eval_iterations=eval_iterations,
                                                 polish_iterations=polish_iterations,
-                                                polish_kernel_px=polish_kernel_px)
+                                                polish_kernel_px=polish_kernel_px,
+                                                num_hypotheses=num_hypotheses,
+                                                score_points=score_points)
     thr = 0.5 if inlier_threshold is None else inlier_threshold
     return LearnedEstimator(
         head, device=device, mode=mode, inlier_threshold=thr, eval_iterations=eval_iterations,
         polish_iterations=10 if polish_iterations is None else polish_iterations,
-        polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px)
+        polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px,
+        num_hypotheses=num_hypotheses, score_points=score_points)

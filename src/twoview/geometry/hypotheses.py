@@ -83,17 +83,20 @@ def msac_cost(
         w = w * weights.to(f64)
     thr2 = float(threshold) ** 2
     ones = torch.ones(b, n, 1, dtype=f64, device=x0.device)
-    h0 = torch.cat([x0.to(f64), ones], -1).mT[:, None]  # (B, 1, 3, N)
-    h1 = torch.cat([x1.to(f64), ones], -1).mT[:, None]
+    h0 = torch.cat([x0.to(f64), ones], -1)  # (B, N, 3)
+    h1 = torch.cat([x1.to(f64), ones], -1)
+    outer = (h1[..., :, None] * h0[..., None, :]).flatten(-2).mT  # (B, 9, N): x1 x0^T
+    h0t, h1t = h0.mT, h1.mT
     costs = []
-    # the Sampson distance written with (3, N) matrix products per hypothesis: no
-    # (B, H, N, 3) broadcast copies of the points
+    # per pair, every hypothesis at once as one matrix product: the residual x1^T F x0 from
+    # the (9, N) outer products, the first two entries of the epipolar lines F x0 and
+    # F^T x1 from (2H, 3) x (3, N) products
     for start in range(0, h, chunk):
         Fc = F[:, start:start + chunk].to(f64)
-        lines1 = Fc @ h0  # (B, c, 3, N): epipolar lines in view 1
-        lines0 = Fc.mT @ h1  # in view 0
-        r2 = (lines1 * h1).sum(-2).square()
-        den = lines1[:, :, :2].square().sum(-2) + lines0[:, :, :2].square().sum(-2)
-        d2 = r2 / den.clamp_min(1e-12)
+        c = Fc.shape[1]
+        r2 = (Fc.flatten(-2) @ outer).square()  # (B, c, N)
+        l1 = (Fc[..., :2, :].reshape(b, 2 * c, 3) @ h0t).square().view(b, c, 2, n).sum(2)
+        l0 = (Fc[..., :, :2].mT.reshape(b, 2 * c, 3) @ h1t).square().view(b, c, 2, n).sum(2)
+        d2 = r2 / (l1 + l0).clamp_min(1e-12)
         costs.append((d2.clamp_max(thr2) * w[:, None]).sum(-1))
     return torch.cat(costs, dim=1)

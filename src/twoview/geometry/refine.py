@@ -55,8 +55,10 @@ def _sampson_jacobian(
     """(B, N, 5) Jacobian of the residual along the tangent moves (R + [w]_x R, t + basis a).
 
     Closed form: each move changes F by dF_k (B, 5, 3, 3); the residual num / sqrt(den2)
-    changes by d num / sqrt(den2) - num d den2 / (2 den2^1.5). Checked against forward-mode
-    autograd in the tests.
+    changes by d num / sqrt(den2) - num d den2 / (2 den2^1.5). Both derivatives are linear
+    in dF: d num = <x1 x0^T, dF> and d den2 = 2 <Q, dF> with Q the (B, N, 3, 3) outer
+    products of the lines and the points, so each is one (N, 9) x (9, 5) product. Checked
+    against forward-mode autograd in the tests.
     """
     _, Fx0, Ftx1, num, den2 = terms
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
@@ -64,14 +66,15 @@ def _sampson_jacobian(
     d_rot = _skew(t)[:, None] @ dR
     d_trans = _skew(basis.mT) @ R[:, None]  # (B, 2, 3, 3): [b_k]_x R
     dF = K1inv.mT[:, None] @ torch.cat([d_rot, d_trans], dim=1) @ K0inv[:, None]
-    dFx0 = torch.einsum("bkij,bnj->bkni", dF, x0h)
-    dFtx1 = torch.einsum("bkji,bnj->bkni", dF, x1h)
-    dnum = (x1h[:, None] * dFx0).sum(-1)
-    dden2 = 2.0 * ((Fx0[:, None, :, :2] * dFx0[..., :2]).sum(-1)
-                   + (Ftx1[:, None, :, :2] * dFtx1[..., :2]).sum(-1))
-    den = den2.sqrt()[:, None]
-    J = dnum / den - 0.5 * num[:, None] * dden2 / (den * den2[:, None])
-    return J.mT
+    dF = dF.flatten(-2).mT  # (B, 9, 5)
+    outer = (x1h[..., :, None] * x0h[..., None, :]).flatten(-2)  # (B, N, 9)
+    lines = torch.zeros_like(x0h[..., None] * x0h[..., None, :])  # (B, N, 3, 3)
+    lines[..., :2, :] = Fx0[..., :2, None] * x0h[..., None, :]
+    lines[..., :, :2] += x1h[..., :, None] * Ftx1[..., None, :2]
+    dnum = outer @ dF
+    dden2 = 2.0 * (lines.flatten(-2) @ dF)
+    den = den2.sqrt()[..., None]
+    return dnum / den - 0.5 * num[..., None] * dden2 / (den * den2[..., None])
 
 
 def _robust_cost(e: Tensor, weights: Tensor, kernel_px: float | None) -> tuple[Tensor, Tensor]:

@@ -16,8 +16,11 @@ largest consistent set. The nets stay the same and stay differentiable:
    re-selected ``refine_steps`` times (local optimisation). This is differentiable w.r.t.
    gamma_0, so g_init still gets the pose loss of F_0 through its weights.
 
-Samples are drawn from a generator seeded with ``seed`` in eval mode (repeatable test
-results) and from the global generator in training mode.
+Sampling is by inverse CDF of uniform numbers. In eval mode every pair of a batch reads the
+same uniform stream, from a generator seeded with ``seed`` (and the scoring subset comes from
+per-match keys that depend only on the match's index), so a pair gets the same samples alone
+or in any batch, padded to any length: batched results equal one-at-a-time results. In
+training mode each pair draws its own uniforms from the global generator.
 """
 
 from __future__ import annotations
@@ -33,6 +36,19 @@ __all__ = ["GuidedHypothesisInit"]
 _SAMPLE = 8
 # Floor on the sampling weights: a match the net zeroes can still be drawn, rarely.
 _WEIGHT_FLOOR = 1e-4
+# Uniforms of the eval-mode stream are drawn in blocks of this size (prefix-stable).
+_BLOCK = 1024
+
+
+def _inverse_cdf(prob: Tensor, mask: Tensor, u: Tensor) -> Tensor:
+    """(B, K) int64 indices drawn with probability proportional to ``prob`` (B, N) (0 at
+    padding) by inverting its cumulative sum at the uniforms ``u`` (B or 1, K)."""
+    cdf = prob.cumsum(dim=1)
+    idx = torch.searchsorted(cdf, (u * cdf[:, -1:]).expand(prob.shape[0], -1).contiguous(),
+                             right=True)
+    # u * total rounding up to total: the last valid match
+    last = torch.where(mask, torch.arange(prob.shape[1], device=prob.device), 0).amax(1)
+    return torch.minimum(idx, last[:, None])
 
 
 class GuidedHypothesisInit(nn.Module):
@@ -74,10 +90,16 @@ class GuidedHypothesisInit(nn.Module):
         self.guidance = float(guidance)
         self.weighted_score = bool(weighted_score)
 
-    def _generator(self, device: torch.device) -> torch.Generator | None:
-        if self.training:
-            return None
-        return torch.Generator(device=device).manual_seed(self.seed)
+    def _uniforms(self, b: int, count: int, device: torch.device,
+                  gen: torch.Generator | None) -> Tensor:
+        """(B or 1, count) float64 uniforms in [0, 1): one stream per pair in training, the
+        seeded stream shared by every pair in eval mode, read in fixed blocks so that its
+        first k entries do not depend on ``count``."""
+        if gen is None:
+            return torch.rand(b, count, dtype=torch.float64, device=device)
+        blocks = [torch.rand(_BLOCK, dtype=torch.float64, device=device, generator=gen)
+                  for _ in range(-(-count // _BLOCK))]
+        return torch.cat(blocks)[None, :count]
 
     def forward(
         self, c0: Tensor, c1: Tensor, T0: Tensor, T1: Tensor, x0: Tensor, x1: Tensor,
@@ -100,12 +122,12 @@ class GuidedHypothesisInit(nn.Module):
         f64 = torch.float64
         h = (self.eval_num_hypotheses if not self.training and self.eval_num_hypotheses
              else self.num_hypotheses)
-        gen = self._generator(gamma.device)
+        gen = None if self.training else torch.Generator(gamma.device).manual_seed(self.seed)
         with torch.no_grad():
             m = mask != 0
             prob = torch.where(m, gamma.detach().to(f64).clamp_min(_WEIGHT_FLOOR) ** self.guidance,
                                torch.zeros((), dtype=f64, device=gamma.device))
-            idx = torch.multinomial(prob, h * _SAMPLE, replacement=True, generator=gen)
+            idx = _inverse_cdf(prob, m, self._uniforms(b, h * _SAMPLE, gamma.device, gen))
             Fc_h, ok = minimal_sample_fundamentals(c0, c1, idx.reshape(b, h, _SAMPLE))
             F_pix = T1[:, None].mT @ Fc_h @ T0[:, None]
             s_idx = self._score_subset(m, gen)
@@ -129,13 +151,14 @@ class GuidedHypothesisInit(nn.Module):
         return Fc, inliers
 
     def _score_subset(self, mask: Tensor, gen: torch.Generator | None) -> Tensor:
-        """(B, S) indices of the scoring matches: valid ones, uniformly without replacement."""
-        n = mask.shape[1]
+        """(B, S) ascending indices of the scoring matches: S valid ones uniformly without
+        replacement (the S smallest of per-match uniform keys), padding once they run out."""
+        b, n = mask.shape
         s = min(self.score_points, n)
         if s == n:
-            return torch.arange(n, device=mask.device).expand(mask.shape[0], n)
-        w = mask.to(torch.float64) + 1e-12  # padding only once the valid ones run out
-        return torch.multinomial(w, s, replacement=False, generator=gen)
+            return torch.arange(n, device=mask.device).expand(b, n)
+        keys = torch.where(mask, self._uniforms(b, n, mask.device, gen), 2.0)
+        return keys.topk(s, dim=1, largest=False).indices.sort(dim=1).values
 
     def _inliers(self, x0: Tensor, x1: Tensor, F_pix: Tensor, mask: Tensor) -> Tensor:
         """(B, N) bool consensus set: valid matches within theta of F_pix (Sampson, px)."""

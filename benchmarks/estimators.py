@@ -1,0 +1,163 @@
+#!/usr/bin/env python
+"""Accuracy and speed of the estimators on the same benchmark pairs, in one run.
+
+Rows: the learned head with its test-time defaults (conf/estimator/learned.yaml) run on
+batches and one pair at a time, the learned head with the settings it had before those
+defaults were chosen (``--before``, one pair at a time), and the classic estimators
+(``--estimators``, their conf/estimator defaults, one pair at a time). The pairs are the
+first ``--num-pairs`` of ``--benchmark`` (the pairs ``final_eval`` and ``eval.py`` use). All
+rows run on each chunk of ``--batch-size`` pairs in turn, so load changes on a shared machine
+hit every row alike. Prints the table, the ratios of the learned head's ms/pair to
+magsac_px's and poselib's, and how far the batched poses are from the one-at-a-time ones;
+writes it all as JSON.
+
+Usage:
+    python benchmarks/estimators.py --ckpt outputs/train/<run>/checkpoints/last.ckpt
+    python benchmarks/estimators.py --quick   # 8 pairs, a tiny random head: a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from twoview.data import SyntheticTwoView
+from twoview.estimators import Estimator, build
+from twoview.evaluation import BenchmarkResult, evaluate, format_table
+from twoview.models import (
+    INIT_CHANNELS,
+    REF_CHANNELS,
+    GeometryHead,
+    GuidedHypothesisInit,
+    IHLSSolver,
+    WeightNet,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+KNOBS = ("num_hypotheses", "eval_iterations", "polish_iterations", "score_points")
+BEFORE = "num_hypotheses=4096,eval_iterations=8,polish_iterations=10"
+"""The learned head's test-time settings of the default job before they were swept."""
+
+
+def configured_knobs() -> dict[str, Any]:
+    """The non-null test-time knobs of conf/estimator/learned.yaml."""
+    cfg = OmegaConf.load(ROOT / "conf" / "estimator" / "learned.yaml")
+    return {k: cfg[k] for k in KNOBS if cfg.get(k) is not None}
+
+
+def parse_knobs(text: str) -> dict[str, int]:
+    """'a=1,b=2' -> {'a': 1, 'b': 2}."""
+    out = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, _, value = part.partition("=")
+        if name not in KNOBS:
+            raise ValueError(f"unknown learned knob {name!r}; choose from {', '.join(KNOBS)}")
+        out[name] = int(value)
+    return out
+
+
+def tiny_head() -> GeometryHead:
+    """A small randomly initialised head with a guided start (quick mode only)."""
+    torch.manual_seed(0)
+    return GeometryHead(WeightNet(INIT_CHANNELS, (8,)), WeightNet(REF_CHANNELS, (8,)),
+                        IHLSSolver(max_iters=10), iterations=1,
+                        init=GuidedHypothesisInit(eval_num_hypotheses=64, score_points=64))
+
+
+def learned(args: argparse.Namespace, knobs: dict[str, Any]) -> Estimator:
+    if args.quick and args.ckpt is None:
+        return build("learned", head=tiny_head(), device=args.device, **knobs)
+    return build("learned", ckpt=args.ckpt, device=args.device, **knobs)
+
+
+def run_rows(rows: list[tuple[str, Estimator, int]], pairs: list[dict], chunk: int,
+             benchmark: str) -> list[BenchmarkResult]:
+    """Each row on every chunk of ``chunk`` pairs in turn; (label, estimator, batch size)."""
+    results = [BenchmarkResult(benchmark=benchmark, estimator=label) for label, _, _ in rows]
+    for start in range(0, len(pairs), chunk):
+        part = pairs[start:start + chunk]
+        for (label, est, bs), res in zip(rows, results, strict=True):
+            out = evaluate(est, part, batch_size=bs, progress=False, benchmark=benchmark)
+            res.per_pair.extend({**p, "id": str(start + i)} for i, p in enumerate(out.per_pair))
+    return results
+
+
+def max_error_gap(a: BenchmarkResult, b: BenchmarkResult) -> float:
+    """Largest |difference| of err_R or err_t (deg) between two runs on the same pairs,
+    over the pairs where both are finite."""
+    ea = np.array([[p["err_R"], p["err_t"]] for p in a.per_pair])
+    eb = np.array([[p["err_R"], p["err_t"]] for p in b.per_pair])
+    both = np.isfinite(ea) & np.isfinite(eb)
+    return float(np.abs(ea - eb)[both].max()) if both.any() else 0.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--benchmark", default="synthetic_hard")
+    ap.add_argument("--num-pairs", type=int, default=200)
+    ap.add_argument("--ckpt", default=None, help="learned head checkpoint (no learned rows "
+                    "without it, except in --quick mode, which uses a tiny random head)")
+    ap.add_argument("--device", default="cpu", help="device of the learned head (cpu, cuda)")
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--estimators", default="magsac_px,poselib,ransac",
+                    help="comma-separated classic estimators (their conf defaults)")
+    ap.add_argument("--before", default=BEFORE,
+                    help="learned knobs of the 'before' row ('' drops the row)")
+    ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/estimators.json"))
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    torch.set_num_threads(1)
+    n = 8 if args.quick else args.num_pairs
+    dataset = SyntheticTwoView(args.benchmark, seed=0)
+    pairs = [dataset[i] for i in range(min(n, len(dataset)))]
+
+    knobs = configured_knobs()
+    rows: list[tuple[str, Estimator, int]] = []
+    if args.ckpt is not None or args.quick:
+        rows += [("learned (batched)", learned(args, knobs), args.batch_size),
+                 ("learned (1 at a time)", learned(args, knobs), 1)]
+        if args.before:
+            rows.append(("learned before", learned(args, parse_knobs(args.before)), 1))
+    else:
+        print("no --ckpt: skipping the learned rows (this script trains nothing)")
+    for name in filter(None, args.estimators.split(",")):
+        rows.append((name, build(name), 1))
+    results = run_rows(rows, pairs, args.batch_size, args.benchmark)
+
+    print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "
+          f"(learned knobs {knobs}, before: {args.before or '-'}; device {args.device})\n")
+    print(format_table(results, markdown=True))
+    ms = {r.estimator: r.ms_per_pair for r in results}
+    ratios = {}
+    if "learned (batched)" in ms:
+        for ref in ("magsac_px", "poselib"):
+            if ref in ms:
+                ratios[f"learned (batched) / {ref}"] = ms["learned (batched)"] / ms[ref]
+        gap = max_error_gap(results[0], results[1])
+        print(f"\nbatched vs one at a time: max |pose error difference| {gap:.2e} deg")
+    for key, value in ratios.items():
+        print(f"ms/pair {key}: {value:.3f}")
+    record = {"benchmark": args.benchmark, "num_pairs": len(pairs), "device": args.device,
+              "batch_size": args.batch_size, "learned_knobs": knobs, "before": args.before,
+              "ckpt": args.ckpt, "command": " ".join(["python", "benchmarks/estimators.py",
+                                                      *(sys.argv[1:] if argv is None else argv)]),
+              "rows": [{**r.to_json_dict(), "ms_per_pair": r.ms_per_pair,
+                        "per_pair": None} for r in results],
+              "ratios": ratios}
+    if "learned (batched)" in ms:
+        record["batched_vs_single_max_gap_deg"] = max_error_gap(results[0], results[1])
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
