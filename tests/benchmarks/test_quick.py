@@ -23,7 +23,22 @@ def _quick(script: str, out: Path) -> subprocess.CompletedProcess:
 
 
 def test_every_benchmark_script_has_a_smoke_test():
-    assert SCRIPTS == ["ihls.py", "train_step.py"], f"add a --quick test for {SCRIPTS}"
+    assert SCRIPTS == ["estimators.py", "ihls.py", "train_step.py"], \
+        f"add a --quick test for {SCRIPTS}"
+
+
+def test_estimators_benchmark_quick(tmp_path):
+    out = tmp_path / "estimators.json"
+    proc = _quick("estimators.py", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "## Estimators on the first 8 pairs of synthetic_hard" in proc.stdout
+    report = json.loads(out.read_text())
+    names = [row["estimator"] for row in report["rows"]]
+    assert names == ["learned (batched)", "learned (1 at a time)", "learned before",
+                     "magsac_px", "poselib", "ransac"]
+    assert all(row["n_pairs"] == 8 and row["ms_per_pair"] > 0 for row in report["rows"])
+    assert set(report["ratios"]) == {"learned (batched) / magsac_px",
+                                     "learned (batched) / poselib"}
 
 
 def test_ihls_benchmark_quick(tmp_path):

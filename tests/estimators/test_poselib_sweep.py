@@ -63,3 +63,16 @@ def test_sweep_prints_a_table_and_writes_json(tmp_path: Path,
     assert record["chosen"] in (0.5, 2.0) and f"= {record['chosen']:g}" in stdout
     assert record["command"].startswith("python scripts/sweep_threshold.py --estimator")
     assert all(0 <= r["auc@5"] <= r["auc@10"] <= r["auc@20"] <= 100 for r in record["rows"])
+
+
+def test_grid_settings_and_the_fastest_choice_at_the_reference_accuracy() -> None:
+    mod = _module()
+    assert mod.parse_settings("a=1,2; b=0.5", ";") == {"a": [1, 2], "b": [0.5]}
+    with pytest.raises(ValueError):
+        mod.parse_settings("a", ";")
+    rows = [{"settings": {"h": 4096}, "auc@5": 80.0, "ms_per_pair": 200.0},
+            {"settings": {"h": 512}, "auc@5": 80.5, "ms_per_pair": 30.0},
+            {"settings": {"h": 128}, "auc@5": 79.0, "ms_per_pair": 10.0}]
+    assert mod.choose_fastest(rows, {"h": 4096})["settings"] == {"h": 512}
+    with pytest.raises(ValueError, match="reference"):
+        mod.choose_fastest(rows, {"h": 7})

@@ -247,3 +247,25 @@ def test_slurm_and_submitit_local_launchers_differ_only_in_cluster_settings() ->
     differ = {k for k in keys if slurm.get(k) != local.get(k)}
     assert differ <= CLUSTER_SETTINGS, f"not cluster settings: {sorted(differ - CLUSTER_SETTINGS)}"
     assert keys <= CLUSTER_SETTINGS | JOB_SETTINGS, sorted(keys - CLUSTER_SETTINGS - JOB_SETTINGS)
+
+
+def test_evaluation_batches_by_default(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """eval.py, compare= and final_eval hand batches of pairs to estimate_batch."""
+    from twoview import runner
+
+    assert _compose("eval", [])["batch_size"] > 1
+    train = _compose("train", [])
+    assert train.final_eval.batch_size > 1
+    seen: list[int] = []
+
+    def fake_evaluate(estimator: Any, dataset: Any, **kw: Any) -> Any:
+        seen.append(kw["batch_size"])
+        raise StopIteration
+
+    monkeypatch.setattr(runner, "evaluate", fake_evaluate)
+    with pytest.raises(StopIteration):
+        runner.compare(["synthetic_easy"], ["magsac_px"], {}, 2, tmp_path, batch_size=7)
+    cfg = _compose("eval", ["batch_size=5", "benchmark.max_pairs=2", "estimator=magsac_px"])
+    with pytest.raises(StopIteration):
+        runner.evaluate_benchmark(cfg)
+    assert seen == [7, 5]
