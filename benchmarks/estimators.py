@@ -2,8 +2,8 @@
 """Accuracy and speed of the estimators on the same benchmark pairs, in one run.
 
 Rows: the learned head with its test-time defaults (conf/estimator/learned.yaml) run on
-batches and one pair at a time, the learned head with the settings it had before those
-defaults were chosen (``--before``, one pair at a time), and the classic estimators
+batches and one pair at a time, the learned head with cheaper test-time settings
+(``--fast``, batched: the speed/accuracy trade-off of the validation sweep), and the classic estimators
 (``--estimators``, their conf/estimator defaults, one pair at a time). The pairs are the
 first ``--num-pairs`` of ``--benchmark`` (the pairs ``final_eval`` and ``eval.py`` use). All
 rows run on each chunk of ``--batch-size`` pairs in turn, so load changes on a shared machine
@@ -42,8 +42,8 @@ from twoview.models import (
 
 ROOT = Path(__file__).resolve().parents[1]
 KNOBS = ("num_hypotheses", "eval_iterations", "polish_iterations", "score_points")
-BEFORE = "num_hypotheses=4096,eval_iterations=8,polish_iterations=10"
-"""The learned head's test-time settings of the default job before they were swept."""
+FAST = "num_hypotheses=512,eval_iterations=0,polish_iterations=10"
+"""Cheaper test-time settings of the learned head (a point of the validation sweep)."""
 
 
 def configured_knobs() -> dict[str, Any]:
@@ -108,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--estimators", default="magsac_px,poselib,ransac",
                     help="comma-separated classic estimators (their conf defaults)")
-    ap.add_argument("--before", default=BEFORE,
-                    help="learned knobs of the 'before' row ('' drops the row)")
+    ap.add_argument("--fast", default=FAST,
+                    help="learned knobs of the 'learned fast' row ('' drops the row)")
     ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/estimators.json"))
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
@@ -123,8 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.ckpt is not None or args.quick:
         rows += [("learned (batched)", learned(args, knobs), args.batch_size),
                  ("learned (1 at a time)", learned(args, knobs), 1)]
-        if args.before:
-            rows.append(("learned before", learned(args, parse_knobs(args.before)), 1))
+        if args.fast:
+            rows.append(("learned fast (batched)", learned(args, parse_knobs(args.fast)),
+                         args.batch_size))
     else:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
@@ -132,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     results = run_rows(rows, pairs, args.batch_size, args.benchmark)
 
     print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "
-          f"(learned knobs {knobs}, before: {args.before or '-'}; device {args.device})\n")
+          f"(learned knobs {knobs or 'of the checkpoint'}, fast: {args.fast or '-'}; "
+          f"device {args.device})\n")
     print(format_table(results, markdown=True))
     ms = {r.estimator: r.ms_per_pair for r in results}
     ratios = {}
@@ -145,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in ratios.items():
         print(f"ms/pair {key}: {value:.3f}")
     record = {"benchmark": args.benchmark, "num_pairs": len(pairs), "device": args.device,
-              "batch_size": args.batch_size, "learned_knobs": knobs, "before": args.before,
+              "batch_size": args.batch_size, "learned_knobs": knobs, "fast": args.fast,
               "ckpt": args.ckpt, "command": " ".join(["python", "benchmarks/estimators.py",
                                                       *(sys.argv[1:] if argv is None else argv)]),
               "rows": [{**r.to_json_dict(), "ms_per_pair": r.ms_per_pair,

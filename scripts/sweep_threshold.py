@@ -130,6 +130,8 @@ def sweep_grid(estimator: str, grid: dict[str, list[Any]], pairs: list[dict], be
                        batch_size=batch_size, benchmark=f"{benchmark} {label}")
         rows.append(_row(res, settings=settings))
         results.append(res)
+        print(f"{label}: AUC@5 {rows[-1]['auc@5']:.2f}, {rows[-1]['ms_per_pair']:.1f} ms/pair",
+              flush=True)
     return rows, results
 
 

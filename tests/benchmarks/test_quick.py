@@ -34,7 +34,7 @@ def test_estimators_benchmark_quick(tmp_path):
     assert "## Estimators on the first 8 pairs of synthetic_hard" in proc.stdout
     report = json.loads(out.read_text())
     names = [row["estimator"] for row in report["rows"]]
-    assert names == ["learned (batched)", "learned (1 at a time)", "learned before",
+    assert names == ["learned (batched)", "learned (1 at a time)", "learned fast (batched)",
                      "magsac_px", "poselib", "ransac"]
     assert all(row["n_pairs"] == 8 and row["ms_per_pair"] > 0 for row in report["rows"])
     assert set(report["ratios"]) == {"learned (batched) / magsac_px",
