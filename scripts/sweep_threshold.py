@@ -16,15 +16,23 @@ of its AUC@5 and its ``win_rate``, the fraction of resamples in which the rule p
 ``--out`` writes the table as JSON; the committed records live in ``conf/protocol/`` and a
 test checks that each config's value equals its record's ``chosen``.
 
+A trained estimator takes ``--ckpt``; ``--grid "a=1,2;b=3,4"`` sweeps every combination of
+several constructor arguments (a speed/accuracy curve: the table has ms/pair), and with
+``--reference "a=2,b=4"`` the choice is the fastest combination whose AUC@5 is at least the
+reference's (the current default's) instead of the most accurate one.
+
 Usage:
     python scripts/sweep_threshold.py --estimator poselib --values 0.5,1,1.5,2,3 \
         --split val --preset synthetic_hard --num-pairs 200 --out conf/protocol/poselib.json
+    python scripts/sweep_threshold.py --estimator learned --ckpt last.ckpt --batch-size 32 \
+        --grid "start=head,poselib;eval_iterations=2,8" --tolerance 0.25
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -51,17 +59,19 @@ def estimator_configs() -> list[str]:
     return sorted(p.stem for p in (CONF / "estimator").glob("*.yaml"))
 
 
-def build_from_config(name: str, param: str, value: float, ckpt: str | None = None) -> Estimator:
-    """``conf/estimator/<name>.yaml`` with ``param`` set to ``value`` (``${ckpt}`` = ckpt).
+def build_from_config(name: str, overrides: dict[str, Any],
+                      ckpt: str | None = None) -> Estimator:
+    """``conf/estimator/<name>.yaml`` with the ``overrides`` keys set (``${ckpt}`` = ckpt).
 
     Raises:
-        ValueError: when the config has no ``param`` (a typo would sweep nothing).
+        ValueError: when the config lacks an overridden key (a typo would sweep nothing).
     """
     cfg = OmegaConf.load(CONF / "estimator" / f"{name}.yaml")
-    if param not in cfg:
-        raise ValueError(f"conf/estimator/{name}.yaml has no parameter {param!r}; "
-                         f"it has {', '.join(k for k in cfg if k != '_target_')}")
-    cfg[param] = value
+    for param, value in overrides.items():
+        if param not in cfg:
+            raise ValueError(f"conf/estimator/{name}.yaml has no parameter {param!r}; "
+                             f"it has {', '.join(k for k in cfg if k != '_target_')}")
+        cfg[param] = value
     root = OmegaConf.create({"ckpt": ckpt, "estimator": cfg})
     return instantiate(root.estimator)
 
@@ -124,18 +134,63 @@ def bootstrap(values: list[float], errors: np.ndarray, resamples: int = 1000,
     return auc5.std(axis=0, ddof=1), wins / resamples
 
 
+def choose_fastest(rows: list[dict[str, Any]], reference: dict[str, Any] | None = None,
+                   tolerance: float = 0.0) -> dict[str, Any]:
+    """The fastest row whose AUC@5 is at least the bar minus ``tolerance`` (AUC@5 points).
+
+    The bar is the AUC@5 of the row with the ``reference`` settings, or the best row's.
+
+    Raises:
+        ValueError: when no row has the reference settings.
+    """
+    if reference is None:
+        bar = max(r["auc@5"] for r in rows)
+    else:
+        ref = [r for r in rows if r["settings"] == reference]
+        if not ref:
+            raise ValueError(f"--reference {reference} is not one of the swept combinations")
+        bar = ref[0]["auc@5"]
+    good = [r for r in rows if r["auc@5"] >= bar - tolerance]
+    return min(good, key=lambda r: (r["ms_per_pair"], -r["auc@5"]))
+
+
+def parse_value(text: str) -> int | float | str:
+    """'3' -> 3, '0.5' -> 0.5, 'poselib' -> 'poselib'."""
+    try:
+        value = float(text)
+    except ValueError:
+        return text.strip()
+    return int(value) if value.is_integer() and "." not in text else value
+
+
+def parse_settings(text: str, sep: str) -> dict[str, list[int | float | str]]:
+    """'a=1,2;b=3' (sep ';') -> {'a': [1, 2], 'b': [3]}."""
+    out: dict[str, list[int | float | str]] = {}
+    for part in filter(None, (p.strip() for p in text.split(sep))):
+        name, _, values = part.partition("=")
+        if not name or not values:
+            raise ValueError(f"expected name=v1,v2,...; got {part!r}")
+        out[name.strip()] = [parse_value(v) for v in values.split(",") if v.strip()]
+    return out
+
+
+def _row(res: BenchmarkResult, **extra: Any) -> dict[str, Any]:
+    auc = res.auc
+    return {**extra, "auc@5": 100 * auc[5], "auc@10": 100 * auc[10], "auc@20": 100 * auc[20],
+            "median_error": res.median_error, "failures": res.failures,
+            "ms_per_pair": res.ms_per_pair}
+
+
 def sweep(estimator: str, param: str, values: list[float], pairs: list[dict],
           benchmark: str, progress: bool = False, ckpt: str | None = None,
-          resamples: int = 1000) -> tuple[list[dict], list[BenchmarkResult]]:
+          resamples: int = 1000, batch_size: int = 1) -> tuple[list[dict], list[BenchmarkResult]]:
     """Evaluate ``conf/estimator/<estimator>.yaml`` with ``param = v`` on ``pairs`` per value."""
     rows, results = [], []
     for v in values:
-        res = evaluate(build_from_config(estimator, param, v, ckpt), pairs, progress=progress,
+        res = evaluate(build_from_config(estimator, {param: v}, ckpt), pairs,
+                       progress=progress, batch_size=batch_size,
                        benchmark=f"{benchmark} {param}={v:g}")
-        auc = res.auc
-        rows.append({"value": v, "auc@5": 100 * auc[5], "auc@10": 100 * auc[10],
-                     "auc@20": 100 * auc[20], "median_error": res.median_error,
-                     "failures": res.failures, "ms_per_pair": res.ms_per_pair})
+        rows.append(_row(res, value=v))
         results.append(res)
     if resamples > 0:
         std, win = bootstrap(values, np.stack([r.errors for r in results]), resamples)
@@ -144,12 +199,41 @@ def sweep(estimator: str, param: str, values: list[float], pairs: list[dict],
     return rows, results
 
 
+def sweep_grid(estimator: str, grid: dict[str, list[Any]], pairs: list[dict], benchmark: str,
+               ckpt: str | None = None, batch_size: int = 1,
+               progress: bool = False) -> tuple[list[dict], list[BenchmarkResult]]:
+    """Evaluate ``conf/estimator/<estimator>.yaml`` with each combination of ``grid`` set,
+    ``batch_size`` pairs per call."""
+    rows, results = [], []
+    names = list(grid)
+    for combo in itertools.product(*(grid[k] for k in names)):
+        settings = dict(zip(names, combo, strict=True))
+        label = " ".join(f"{k}={v}" for k, v in settings.items())
+        res = evaluate(build_from_config(estimator, settings, ckpt), pairs, progress=progress,
+                       batch_size=batch_size, benchmark=f"{benchmark} {label}")
+        rows.append(_row(res, settings=settings))
+        results.append(res)
+        print(f"{label}: AUC@5 {rows[-1]['auc@5']:.2f}, {rows[-1]['ms_per_pair']:.1f} ms/pair",
+              flush=True)
+    return rows, results
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--estimator", required=True, choices=estimator_configs(),
                     help="an estimator config, conf/estimator/<name>.yaml")
     ap.add_argument("--param", default="threshold_px", help="config key to sweep")
-    ap.add_argument("--values", required=True, help="comma-separated values, e.g. 0.5,1,2")
+    ap.add_argument("--values", default=None, help="comma-separated values, e.g. 0.5,1,2")
+    ap.add_argument("--grid", default=None,
+                    help="several config keys, every combination: 'a=1,2;b=3,4' (not with "
+                         "--values)")
+    ap.add_argument("--reference", default=None,
+                    help="with --grid: 'a=1,b=3'; choose the fastest combination at least as "
+                         "accurate (AUC@5) as this one")
+    ap.add_argument("--tolerance", type=float, default=None,
+                    help="with --grid: choose the fastest combination within this many AUC@5 "
+                         "points of the best one (or of --reference)")
+    ap.add_argument("--batch-size", type=int, default=1, help="pairs per estimate_batch call")
     ap.add_argument("--split", default="val", help="validation stream (never a test split)")
     ap.add_argument("--preset", default="synthetic_hard",
                     help="take the generation settings of this split ('' for none)")
@@ -163,31 +247,59 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
 
-    values = [float(v) for v in args.values.split(",") if v.strip()]
-    if not values:
+    if (args.values is None) == (args.grid is None):
+        ap.error("give exactly one of --values and --grid")
+    try:
+        grid = parse_settings(args.grid, ";") if args.grid else None
+        reference = ({k: v[0] for k, v in parse_settings(args.reference, ",").items()}
+                     if args.reference else None)
+        values = [float(v) for v in args.values.split(",") if v.strip()] if args.values else []
+    except ValueError as err:
+        ap.error(str(err))
+    if args.values is not None and not values:
         ap.error("--values is empty")
     if len(set(values)) != len(values):
         ap.error("--values repeats a value")
     try:
         pairs = validation_pairs(args.split, args.preset or None, args.num_pairs, args.seed)
         label = f"{resolve_split(args.split)}" + (f"[{args.preset}]" if args.preset else "")
-        rows, results = sweep(args.estimator, args.param, values, pairs, label, args.progress,
-                              args.ckpt, args.bootstrap)
+        if grid is not None:
+            rows, results = sweep_grid(args.estimator, grid, pairs, label, args.ckpt,
+                                       args.batch_size, args.progress)
+        else:
+            rows, results = sweep(args.estimator, args.param, values, pairs, label,
+                                  args.progress, args.ckpt, args.bootstrap, args.batch_size)
     except ValueError as err:
         ap.error(str(err))
-    chosen = choose(rows)
-    print(format_table(results))
-    if args.bootstrap > 0:
-        print("bootstrap over pairs: " + ", ".join(
-            f"{r['value']:g}: AUC@5 {r['auc@5']:.1f} ± {r['auc@5_std']:.1f}, "
-            f"wins {100 * r['win_rate']:.0f}%" for r in rows))
-    print(f"chosen {args.estimator} {args.param} = {chosen:g} ({RULE}; {label}, "
-          f"{len(pairs)} pairs, seed {args.seed})")
+    record: dict[str, Any] = {"estimator": args.estimator, "split": args.split,
+                              "preset": args.preset, "num_pairs": len(pairs), "seed": args.seed,
+                              "command": " ".join(["python", "scripts/sweep_threshold.py", *argv])}
+    if grid is not None:
+        if reference is not None or args.tolerance is not None:
+            best = choose_fastest(rows, reference, args.tolerance or 0.0)
+            rule = (f"fastest with AUC@5 >= that of {reference or 'the best'}"
+                    + (f" - {args.tolerance:g}" if args.tolerance else ""))
+        else:
+            best = min(rows, key=lambda r: (-r["auc@5"], -r["auc@10"], r["ms_per_pair"]))
+            rule = "highest AUC@5"
+        chosen: Any = best["settings"]
+        print(format_table(results))
+        print(f"chosen {args.estimator} {chosen} ({rule}; {label}, {len(pairs)} pairs, "
+              f"seed {args.seed})")
+        record.update(grid=grid, reference=reference, tolerance=args.tolerance)
+    else:
+        chosen = choose(rows)
+        rule = RULE
+        print(format_table(results))
+        if args.bootstrap > 0:
+            print("bootstrap over pairs: " + ", ".join(
+                f"{r['value']:g}: AUC@5 {r['auc@5']:.1f} ± {r['auc@5_std']:.1f}, "
+                f"wins {100 * r['win_rate']:.0f}%" for r in rows))
+        print(f"chosen {args.estimator} {args.param} = {chosen:g} ({RULE}; {label}, "
+              f"{len(pairs)} pairs, seed {args.seed})")
+        record.update(param=args.param, bootstrap=args.bootstrap)
     if args.out is not None:
-        record = {"estimator": args.estimator, "param": args.param, "split": args.split,
-                  "preset": args.preset, "num_pairs": len(pairs), "seed": args.seed,
-                  "command": " ".join(["python", "scripts/sweep_threshold.py", *argv]),
-                  "rule": RULE, "bootstrap": args.bootstrap, "rows": rows, "chosen": chosen}
+        record.update(rule=rule, rows=rows, chosen=chosen)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(record, indent=2) + "\n")
         print(f"wrote {args.out}")

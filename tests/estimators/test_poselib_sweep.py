@@ -72,12 +72,12 @@ def test_sweep_prints_a_table_and_writes_json(tmp_path: Path,
 
 def test_the_estimator_is_built_from_its_config_with_one_override() -> None:
     mod = _module()
-    est = mod.build_from_config("poselib", "threshold_px", 0.75)
+    est = mod.build_from_config("poselib", {"threshold_px": 0.75})
     assert est.threshold_px == 0.75 and est.seed == 0 and est.min_iterations == 1000
-    ihls = mod.build_from_config("ihls", "magsac_threshold_px", 3.0)
+    ihls = mod.build_from_config("ihls", {"magsac_threshold_px": 3.0})
     assert ihls.magsac_threshold_px == 3.0 and ihls.init == "magsac"
     with pytest.raises(ValueError, match="no parameter 'threshold'"):
-        mod.build_from_config("magsac_px", "threshold", 1.0)
+        mod.build_from_config("magsac_px", {"threshold": 1.0})
 
 
 def test_bootstrap_std_and_win_rate() -> None:
@@ -92,3 +92,19 @@ def test_bootstrap_std_and_win_rate() -> None:
     assert mod.bootstrap([2.0, 1.0], tied, resamples=50)[1].tolist() == [0.0, 1.0]
     with pytest.raises(ValueError, match="errors must be"):
         mod.bootstrap([1.0], errors)
+
+
+def test_grid_settings_and_the_fastest_choice_at_the_reference_accuracy() -> None:
+    mod = _module()
+    assert mod.parse_settings("a=1,2; b=0.5; c=poselib", ";") == {"a": [1, 2], "b": [0.5],
+                                                                   "c": ["poselib"]}
+    with pytest.raises(ValueError):
+        mod.parse_settings("a", ";")
+    rows = [{"settings": {"h": 4096}, "auc@5": 80.0, "ms_per_pair": 200.0},
+            {"settings": {"h": 512}, "auc@5": 80.5, "ms_per_pair": 30.0},
+            {"settings": {"h": 128}, "auc@5": 79.0, "ms_per_pair": 10.0}]
+    assert mod.choose_fastest(rows, {"h": 4096})["settings"] == {"h": 512}
+    assert mod.choose_fastest(rows)["settings"] == {"h": 512}  # the best row
+    assert mod.choose_fastest(rows, tolerance=2.0)["settings"] == {"h": 128}
+    with pytest.raises(ValueError, match="reference"):
+        mod.choose_fastest(rows, {"h": 7})

@@ -58,7 +58,7 @@ def test_every_committed_sweep_belongs_to_a_swept_config() -> None:
 
 @pytest.mark.parametrize("name", sorted(SWEPT))
 def test_the_estimator_reports_the_chosen_value(name: str) -> None:
-    est = _sweep_module().build_from_config(name, SWEPT[name], 0.6)
+    est = _sweep_module().build_from_config(name, {SWEPT[name]: 0.6})
     assert est.settings()[SWEPT[name]] == 0.6
 
 
