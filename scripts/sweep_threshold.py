@@ -80,9 +80,12 @@ def choose_fastest(rows: list[dict[str, Any]], reference: dict[str, Any]) -> dic
     return min(good, key=lambda r: r["ms_per_pair"])
 
 
-def parse_value(text: str) -> int | float:
-    """'3' -> 3, '0.5' -> 0.5."""
-    value = float(text)
+def parse_value(text: str) -> int | float | str:
+    """'3' -> 3, '0.5' -> 0.5, 'poselib' -> 'poselib'."""
+    try:
+        value = float(text)
+    except ValueError:
+        return text.strip()
     return int(value) if value.is_integer() and "." not in text else value
 
 
@@ -125,7 +128,7 @@ def sweep_grid(estimator: str, grid: dict[str, list[Any]], pairs: list[dict], be
     names = list(grid)
     for combo in itertools.product(*(grid[k] for k in names)):
         settings = dict(zip(names, combo, strict=True))
-        label = " ".join(f"{k}={v:g}" for k, v in settings.items())
+        label = " ".join(f"{k}={v}" for k, v in settings.items())
         res = evaluate(build(estimator, **(fixed or {}), **settings), pairs, progress=progress,
                        batch_size=batch_size, benchmark=f"{benchmark} {label}")
         rows.append(_row(res, settings=settings))

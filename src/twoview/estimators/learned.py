@@ -1,8 +1,7 @@
 """The learned estimator: a trained :class:`twoview.models.GeometryHead` in the estimator slot.
 
 A checkpoint's head is rebuilt by :func:`twoview.estimators.checkpoints.head_from_checkpoint`
-from its config (``hyper_parameters.model``, a ``_target_`` into :mod:`twoview.models`), so
-this module imports no network code until a checkpoint is loaded.
+from its config (``hyper_parameters.model``, a ``_target_`` into :mod:`twoview.models`).
 """
 
 from __future__ import annotations
@@ -19,10 +18,13 @@ from twoview.estimators.base import Estimator, EstimatorResult, register
 from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.geometry import essential_from_fundamental, weighted_pose_from_essential
 from twoview.geometry.refine import cheirality_voters
+from twoview.models import PoseLibStart
 
 __all__ = ["LearnedEstimator"]
 
 MODES = ("fundamental", "essential")
+POLISH_FROM = ("final", "start")
+STARTS = ("head", "poselib")
 
 
 class LearnedEstimator(Estimator):
@@ -58,6 +60,14 @@ class LearnedEstimator(Estimator):
             (sets ``head.init.eval_num_hypotheses``); None keeps the head's own setting.
         score_points: if given, the matches per pair that score the hypotheses (sets
             ``head.init.score_points``); None keeps the head's own setting.
+        start: "head" (the head's own F_0 search) or "poselib", which replaces it at test
+            time by :class:`twoview.models.PoseLibStart`: PoseLib's calibrated 5-point
+            LO-RANSAC on the matches in the PROSAC order of gamma_0.
+        start_threshold_px, start_max_iterations: that start's inlier threshold (pixels,
+            Sampson) and iteration cap.
+        polish_from: "final" polishes the pose of the head's F_M; "start" polishes the
+            pose of its F_0 (with a calibrated start, its 5-point pose), still weighted by
+            the final gamma_M, so the refinement steps only re-weight the matches.
 
     A batch is run in chunks of at most ``chunk_pairs`` pairs of similar match counts, each
     cut to its longest pair's valid matches (valid matches moved first, in order), so little
@@ -75,6 +85,8 @@ class LearnedEstimator(Estimator):
         inlier_threshold: float = 0.5, eval_iterations: int | None = None,
         polish_iterations: int = 10, polish_kernel_px: float | None = 1.0,
         num_hypotheses: int | None = None, score_points: int | None = None,
+        start: str = "head", start_threshold_px: float = 2.0,
+        start_max_iterations: int = 1000, polish_from: str = "final",
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
@@ -99,8 +111,19 @@ class LearnedEstimator(Estimator):
                 raise ValueError(f"learned: {knob} must be >= "
                                  f"{8 if knob == 'score_points' else 1}; got {value}")
             setattr(init, knob, int(value))
+        if start not in STARTS:
+            raise ValueError(f"learned: start must be one of {', '.join(STARTS)}; got {start!r}")
+        if polish_from not in POLISH_FROM:
+            raise ValueError(f"learned: polish_from must be one of {', '.join(POLISH_FROM)}; "
+                             f"got {polish_from!r}")
         self.polish_iterations = int(polish_iterations)
         self.polish_kernel_px = None if polish_kernel_px is None else float(polish_kernel_px)
+        self.start = start
+        self.start_module = (PoseLibStart(threshold_px=start_threshold_px,
+                                          max_iterations=start_max_iterations,
+                                          min_iterations=min(100, int(start_max_iterations)))
+                             if start == "poselib" else None)
+        self.polish_from = polish_from
         self.device = torch.device(device)
         self.head = head.to(self.device)
         self.mode = mode
@@ -112,6 +135,8 @@ class LearnedEstimator(Estimator):
         inlier_threshold: float | None = None, eval_iterations: int | None = None,
         polish_iterations: int | None = None, polish_kernel_px: float | None = None,
         num_hypotheses: int | None = None, score_points: int | None = None,
+        start: str = "head", start_threshold_px: float = 2.0,
+        start_max_iterations: int = 1000, polish_from: str = "final",
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
@@ -123,6 +148,8 @@ class LearnedEstimator(Estimator):
                 (0.5 when absent).
             eval_iterations, num_hypotheses, score_points: see the class docstring (None:
                 the checkpoint's head settings).
+            start, start_threshold_px, start_max_iterations, polish_from: see the class
+                docstring.
             polish_iterations, polish_kernel_px: None uses the module's hyperparameters
                 (10 and 1.0 when absent), so eval polishes as validation did.
 
@@ -144,7 +171,9 @@ class LearnedEstimator(Estimator):
         est = cls(head, device=device, mode=mode, inlier_threshold=inlier_threshold,
                   eval_iterations=eval_iterations, polish_iterations=polish_iterations,
                   polish_kernel_px=polish_kernel_px, num_hypotheses=num_hypotheses,
-                  score_points=score_points)
+                  score_points=score_points, start=start,
+                  start_threshold_px=start_threshold_px,
+                  start_max_iterations=start_max_iterations, polish_from=polish_from)
         est.checkpoint = str(path)
         return est
 
@@ -152,7 +181,8 @@ class LearnedEstimator(Estimator):
         ckpt = getattr(self, "checkpoint", None)
         return (f"LearnedEstimator(head={type(self.head).__name__}, device={str(self.device)!r}, "
                 f"mode={self.mode!r}, inlier_threshold={self.inlier_threshold}, "
-                f"polish_iterations={self.polish_iterations}, ckpt={ckpt!r})")
+                f"polish_iterations={self.polish_iterations}, start={self.start!r}, "
+                f"polish_from={self.polish_from!r}, ckpt={ckpt!r})")
 
     # ------------------------------------------------------------------ running
     def _run(
@@ -197,15 +227,17 @@ class LearnedEstimator(Estimator):
         self.head.eval()
         try:
             with torch.no_grad():
-                out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema)
+                out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema,
+                                start=self.start_module)
         finally:
             self.head.train(was_training)
-        F = out["F"][-1].to(f64)
+        pick = 0 if self.polish_from == "start" else -1
+        F = out["F"][pick].to(f64)
         w = out["weights"][-1].to(f64)
         if self.mode == "essential":
             if out.get("E") is None:
                 raise ValueError("learned: mode='essential' needs a head built in essential mode")
-            E = out["E"][-1].to(f64)
+            E = out["E"][pick].to(f64)
         else:
             E = essential_from_fundamental(F, K0, K1)
         finite = torch.isfinite(F).flatten(1).all(1) & torch.isfinite(E).flatten(1).all(1)
@@ -290,6 +322,8 @@ def build_learned(
     inlier_threshold: float | None = None, eval_iterations: int | None = None,
     polish_iterations: int | None = None, polish_kernel_px: float | None = None,
     num_hypotheses: int | None = None, score_points: int | None = None,
+    start: str = "head", start_threshold_px: float = 2.0, start_max_iterations: int = 1000,
+    polish_from: str = "final",
 ) -> LearnedEstimator:
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
@@ -307,10 +341,15 @@ def build_learned(
                                                 polish_iterations=polish_iterations,
                                                 polish_kernel_px=polish_kernel_px,
                                                 num_hypotheses=num_hypotheses,
-                                                score_points=score_points)
+                                                score_points=score_points, start=start,
+                                                start_threshold_px=start_threshold_px,
+                                                start_max_iterations=start_max_iterations,
+                                                polish_from=polish_from)
     thr = 0.5 if inlier_threshold is None else inlier_threshold
     return LearnedEstimator(
         head, device=device, mode=mode, inlier_threshold=thr, eval_iterations=eval_iterations,
         polish_iterations=10 if polish_iterations is None else polish_iterations,
         polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px,
-        num_hypotheses=num_hypotheses, score_points=score_points)
+        num_hypotheses=num_hypotheses, score_points=score_points, start=start,
+        start_threshold_px=start_threshold_px, start_max_iterations=start_max_iterations,
+        polish_from=polish_from)

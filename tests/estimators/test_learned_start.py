@@ -1,0 +1,75 @@
+"""The learned estimator's test-time start: start="poselib" and polish_from."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from twoview.data import SyntheticTwoView, collate_pairs
+from twoview.estimators import build
+from twoview.geometry import relative_pose_error
+from twoview.geometry.poselib_bridge import relative_pose
+from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
+
+
+def _head() -> GeometryHead:
+    torch.manual_seed(0)
+    return GeometryHead(WeightNet(INIT_CHANNELS, (16,)), WeightNet(REF_CHANNELS, (16,)),
+                        IHLSSolver(max_iters=50), iterations=1)
+
+
+@pytest.fixture(scope="module")
+def batch() -> dict:
+    ds = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=3, num_matches=(96, 160))
+    return collate_pairs([ds[i] for i in range(3)])
+
+
+def _errors(results: list, batch: dict) -> np.ndarray:
+    T = batch["T_0to1"].double()
+    R = torch.as_tensor(np.stack([r.R for r in results]))
+    t = torch.as_tensor(np.stack([r.t for r in results]))
+    eR, et = relative_pose_error(R, t, T[:, :3, :3], T[:, :3, 3])
+    return torch.maximum(eR, et).numpy()
+
+
+def test_poselib_start_without_polish_returns_poselibs_pose(batch: dict) -> None:
+    head = _head()
+    est = build("learned", head=head, start="poselib", polish_from="start",
+                polish_iterations=0, start_threshold_px=2.0, start_max_iterations=500)
+    assert est.start_module is not None and head.init is None
+    results = est.estimate_batch(batch)
+    with torch.no_grad():
+        gamma = head(batch["x0"].double(), batch["x1"].double(), batch["tau"].float(),
+                     batch["mask"], batch["K0"].double(),
+                     batch["K1"].double())["weights"][0]
+    for i, res in enumerate(results):
+        m = batch["mask"][i].numpy()
+        idx = np.flatnonzero(m)
+        order = idx[np.argsort(-gamma[i].numpy()[idx], kind="stable")]
+        R, t, _, _ = relative_pose(batch["x0"][i].double().numpy()[order],
+                                   batch["x1"][i].double().numpy()[order],
+                                   batch["K0"][i].double().numpy(),
+                                   batch["K1"][i].double().numpy(),
+                                   est.start_module.ransac_options(),
+                                   est.start_module.refine_iterations)
+        np.testing.assert_allclose(res.R, R, atol=1e-8)
+        np.testing.assert_allclose(res.t, t / np.linalg.norm(t), atol=1e-8)
+
+
+def test_poselib_start_beats_an_untrained_heads_own_start(batch: dict) -> None:
+    """An untrained head's weights are uninformative; PoseLib's search still finds the pose."""
+    own = build("learned", head=_head()).estimate_batch(batch)
+    started = build("learned", head=_head(), start="poselib",
+                    polish_from="start").estimate_batch(batch)
+    e_own, e_start = _errors(own, batch), _errors(started, batch)
+    assert (e_start < 2.0).all()
+    assert e_start.mean() < e_own.mean()
+
+
+@pytest.mark.parametrize("kwargs", [dict(start="ransac"), dict(polish_from="first"),
+                                    dict(start="poselib", start_threshold_px=0.0),
+                                    dict(start="poselib", start_max_iterations=0)])
+def test_bad_start_settings(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        build("learned", head=_head(), **kwargs)
