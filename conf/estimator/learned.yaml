@@ -2,17 +2,21 @@
 _target_: twoview.estimators.build
 name: learned
 ckpt: ${ckpt}
-# test-time knobs (no retraining): null = the checkpoint's own setting. Chosen on the
-# validation stream, never on a benchmark (docs/sweeps/learned_val.json, docs/RESULTS.md):
+# Test-time knobs (no retraining); null = the checkpoint's own setting. Each was chosen on
+# the validation stream, never on a benchmark (records in conf/protocol/learned_*.json):
 #   python scripts/sweep_threshold.py --estimator learned --ckpt CKPT --batch-size 32 \
 #     --split val --preset synthetic_hard --num-pairs 200 \
-#     --grid "num_hypotheses=128,512,4096;eval_iterations=0,1,8;polish_iterations=3,10" \
-#     --reference "num_hypotheses=4096,eval_iterations=8,polish_iterations=10"
-# chose the reference (the default job's 4096 hypotheses, M = 8, 10 polish steps): no
-# cheaper combination was as accurate, so these stay null
+#     --grid "start=poselib;polish_from=final,start;start_max_iterations=100,300,1000,10000"
+# F_0: "poselib" (PoseLib's calibrated LO-RANSAC, PROSAC-ordered by gamma_0) or "head" (the
+# checkpoint's own start, e.g. the guided 8-point search)
+start: poselib
+start_threshold_px: 2.0
+start_max_iterations: 300
+# "start": polish the start's pose with the final weights gamma_M; "final": polish F_M's pose
+polish_from: start
 # refinement steps M of the head in eval mode (shared g_ref, any M >= 0)
 eval_iterations: null
-# hypotheses of the guided start in eval mode, and the matches that score them
+# hypotheses of the guided start (start=head) in eval mode, and the matches that score them
 num_hypotheses: null
 score_points: null
 # pose polish (weighted, Cauchy-robust LM on the pixel Sampson error); null = the

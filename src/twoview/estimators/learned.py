@@ -77,6 +77,8 @@ class LearnedEstimator(Estimator):
     """
 
     name = "learned"
+    reported = ("start", "polish_from", "head.eval_iterations", "polish_iterations",
+                "polish_kernel_px")
     chunk_pairs = 4
     min_matches = 8
 
@@ -176,6 +178,18 @@ class LearnedEstimator(Estimator):
                   start_max_iterations=start_max_iterations, polish_from=polish_from)
         est.checkpoint = str(path)
         return est
+
+    def settings(self) -> dict[str, Any]:
+        """The reported knobs, plus the start's threshold and iteration cap (``start="poselib"``)
+        or the head's eval-mode hypothesis count (a guided start)."""
+        out = super().settings()
+        init = getattr(self.head, "init", None)
+        if self.start_module is not None:
+            out["start_threshold_px"] = self.start_module.threshold_px
+            out["start_max_iterations"] = self.start_module.max_iterations
+        elif init is not None and hasattr(init, "eval_num_hypotheses"):
+            out["num_hypotheses"] = init.eval_num_hypotheses
+        return out
 
     def __repr__(self) -> str:
         ckpt = getattr(self, "checkpoint", None)
