@@ -2,9 +2,10 @@
 """Accuracy and speed of the estimators on the same benchmark pairs, in one run.
 
 Rows: the learned head with its test-time defaults (conf/estimator/learned.yaml) run on
-batches and one pair at a time, the learned head with cheaper test-time settings
-(``--fast``, batched: the speed/accuracy trade-off of the validation sweep), and the classic estimators
-(``--estimators``, their conf/estimator defaults, one pair at a time). The pairs are the
+batches and one pair at a time, the learned head with other test-time settings
+(``--variant``, batched; by default its own guided start, as before the PoseLib start), and
+the classic estimators (``--estimators``, built from their conf/estimator configs, one pair
+at a time). Every row is built from its config, as eval.py builds it. The pairs are the
 first ``--num-pairs`` of ``--benchmark`` (the pairs ``final_eval`` and ``eval.py`` use). All
 rows run on each chunk of ``--batch-size`` pairs in turn, so load changes on a shared machine
 hit every row alike. Prints the table, the ratios of the learned head's ms/pair to
@@ -26,6 +27,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra.utils import instantiate
+from ihls import resolve_device
 from omegaconf import OmegaConf
 
 from twoview.data import SyntheticTwoView
@@ -41,26 +44,40 @@ from twoview.models import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-KNOBS = ("num_hypotheses", "eval_iterations", "polish_iterations", "score_points")
-FAST = "num_hypotheses=512,eval_iterations=0,polish_iterations=10"
-"""Cheaper test-time settings of the learned head (a point of the validation sweep)."""
+CONF = ROOT / "conf" / "estimator"
+VARIANT = "start=head,polish_from=final"
+"""The learned head's own guided start, polished from its F_M (the settings before the
+PoseLib start)."""
 
 
 def configured_knobs() -> dict[str, Any]:
     """The non-null test-time knobs of conf/estimator/learned.yaml."""
-    cfg = OmegaConf.load(ROOT / "conf" / "estimator" / "learned.yaml")
-    return {k: cfg[k] for k in KNOBS if cfg.get(k) is not None}
+    cfg = OmegaConf.load(CONF / "learned.yaml")
+    return {k: cfg[k] for k in cfg if k not in ("_target_", "name", "ckpt")
+            and cfg.get(k) is not None}
 
 
-def parse_knobs(text: str) -> dict[str, int]:
-    """'a=1,b=2' -> {'a': 1, 'b': 2}."""
-    out = {}
+def parse_knobs(text: str) -> dict[str, Any]:
+    """'a=1,b=head' -> {'a': 1, 'b': 'head'}; the names must be keys of learned.yaml."""
+    known = [k for k in OmegaConf.load(CONF / "learned.yaml") if k not in ("_target_", "name")]
+    out: dict[str, Any] = {}
     for part in filter(None, (p.strip() for p in text.split(","))):
         name, _, value = part.partition("=")
-        if name not in KNOBS:
-            raise ValueError(f"unknown learned knob {name!r}; choose from {', '.join(KNOBS)}")
-        out[name] = int(value)
+        if name not in known:
+            raise ValueError(f"unknown learned knob {name!r}; choose from {', '.join(known)}")
+        try:
+            number = float(value)
+            out[name] = int(number) if number.is_integer() and "." not in value else number
+        except ValueError:
+            out[name] = value
     return out
+
+
+def from_config(name: str) -> Estimator:
+    """conf/estimator/<name>.yaml, instantiated as eval.py does (classic estimators)."""
+    return instantiate(OmegaConf.create({"ckpt": None,
+                                         "estimator": OmegaConf.load(CONF / f"{name}.yaml")})
+                       .estimator)
 
 
 def tiny_head() -> GeometryHead:
@@ -80,10 +97,11 @@ def learned(args: argparse.Namespace, knobs: dict[str, Any]) -> Estimator:
 def run_rows(rows: list[tuple[str, Estimator, int]], pairs: list[dict], chunk: int,
              benchmark: str) -> list[BenchmarkResult]:
     """Each row on every chunk of ``chunk`` pairs in turn; (label, estimator, batch size)."""
-    results = [BenchmarkResult(benchmark=benchmark, estimator=label) for label, _, _ in rows]
+    results = [BenchmarkResult(benchmark=benchmark, estimator=label, settings=est.settings())
+               for label, est, _ in rows]
     for start in range(0, len(pairs), chunk):
         part = pairs[start:start + chunk]
-        for (label, est, bs), res in zip(rows, results, strict=True):
+        for (_label, est, bs), res in zip(rows, results, strict=True):
             out = evaluate(est, part, batch_size=bs, progress=False, benchmark=benchmark)
             res.per_pair.extend({**p, "id": str(start + i)} for i, p in enumerate(out.per_pair))
     return results
@@ -107,12 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu", help="device of the learned head (cpu, cuda)")
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--estimators", default="magsac_px,poselib,ransac",
-                    help="comma-separated classic estimators (their conf defaults)")
-    ap.add_argument("--fast", default=FAST,
-                    help="learned knobs of the 'learned fast' row ('' drops the row)")
+                    help="comma-separated classic estimators (their conf/estimator configs)")
+    ap.add_argument("--variant", default=VARIANT,
+                    help="learned knobs of the 'learned variant' row ('' drops the row)")
     ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/estimators.json"))
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    device = resolve_device(args.device, "estimators.py")
     torch.set_num_threads(1)
     n = 8 if args.quick else args.num_pairs
     dataset = SyntheticTwoView(args.benchmark, seed=0)
@@ -123,18 +142,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.ckpt is not None or args.quick:
         rows += [("learned (batched)", learned(args, knobs), args.batch_size),
                  ("learned (1 at a time)", learned(args, knobs), 1)]
-        if args.fast:
-            rows.append(("learned fast (batched)", learned(args, parse_knobs(args.fast)),
+        if args.variant:
+            variant = {**knobs, **parse_knobs(args.variant)}
+            rows.append((f"learned {args.variant} (batched)", learned(args, variant),
                          args.batch_size))
     else:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
-        rows.append((name, build(name), 1))
+        rows.append((name, from_config(name), 1))
     results = run_rows(rows, pairs, args.batch_size, args.benchmark)
 
     print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "
-          f"(learned knobs {knobs or 'of the checkpoint'}, fast: {args.fast or '-'}; "
-          f"device {args.device})\n")
+          f"(learned knobs {knobs or 'of the checkpoint'}, variant: {args.variant or '-'}; "
+          f"device {device})\n")
     print(format_table(results, markdown=True))
     ms = {r.estimator: r.ms_per_pair for r in results}
     ratios = {}
@@ -147,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in ratios.items():
         print(f"ms/pair {key}: {value:.3f}")
     record = {"benchmark": args.benchmark, "num_pairs": len(pairs), "device": args.device,
-              "batch_size": args.batch_size, "learned_knobs": knobs, "fast": args.fast,
+              "batch_size": args.batch_size, "learned_knobs": knobs, "variant": args.variant,
               "ckpt": args.ckpt, "command": " ".join(["python", "benchmarks/estimators.py",
                                                       *(sys.argv[1:] if argv is None else argv)]),
               "rows": [{**r.to_json_dict(), "ms_per_pair": r.ms_per_pair,
