@@ -3,10 +3,14 @@ _target_: twoview.estimators.build
 name: learned
 ckpt: ${ckpt}
 # Test-time knobs (no retraining); null = the checkpoint's own setting. Each was chosen on
-# the validation stream, never on a benchmark (records in conf/protocol/learned_*.json):
+# the validation stream, never on a benchmark, with the default job's checkpoint as CKPT
+# (records in conf/protocol/learned_*.json; rule: highest AUC@5, and for eval_iterations the
+# fastest within 0.25 AUC@5 of the best):
 #   python scripts/sweep_threshold.py --estimator learned --ckpt CKPT --batch-size 32 \
 #     --split val --preset synthetic_hard --num-pairs 200 \
 #     --grid "start=poselib;polish_from=final,start;start_max_iterations=100,300,1000,10000"
+#   ... --grid "start=poselib;polish_from=start;start_max_iterations=300;eval_iterations=1,2"
+#   ... --grid "start=poselib;polish_from=start;start_max_iterations=300;start_threshold_px=1.5,3"
 # F_0: "poselib" (PoseLib's calibrated LO-RANSAC, PROSAC-ordered by gamma_0) or "head" (the
 # checkpoint's own start, e.g. the guided 8-point search)
 start: poselib
@@ -15,7 +19,7 @@ start_max_iterations: 300
 # "start": polish the start's pose with the final weights gamma_M; "final": polish F_M's pose
 polish_from: start
 # refinement steps M of the head in eval mode (shared g_ref, any M >= 0)
-eval_iterations: null
+eval_iterations: 2
 # hypotheses of the guided start (start=head) in eval mode, and the matches that score them
 num_hypotheses: null
 score_points: null

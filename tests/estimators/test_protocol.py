@@ -52,8 +52,27 @@ def test_sweep_is_on_validation_and_its_command_is_in_the_config(name: str) -> N
     assert record["command"] in text, f"conf/estimator/{name}.yaml must name its sweep command"
 
 
+LEARNED = ("learned_start", "learned_eval_iterations", "learned_start_threshold")
+"""The validation sweeps of the learned estimator's test-time knobs."""
+
+
 def test_every_committed_sweep_belongs_to_a_swept_config() -> None:
-    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == set(SWEPT)
+    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == set(SWEPT) | set(LEARNED)
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_learned_knobs_are_the_validation_choices(name: str) -> None:
+    record = _record(name)
+    cfg = OmegaConf.load(CONF / "estimator" / "learned.yaml")
+    assert record["estimator"] == "learned" and record["split"] == "val"
+    assert record["preset"] == "synthetic_hard" and record["num_pairs"] == 200
+    assert record["command"].startswith("python scripts/sweep_threshold.py --estimator learned")
+    swept = {key for row in record["rows"] for key in row["settings"]}
+    assert set(record["chosen"]) == swept
+    for key, value in record["chosen"].items():
+        assert cfg[key] == value, f"learned.yaml {key}={cfg[key]}, {name}.json chose {value}"
+    grid = record["command"].split("--grid ")[1].split(" --")[0]
+    assert grid.strip('"') in (CONF / "estimator" / "learned.yaml").read_text()
 
 
 @pytest.mark.parametrize("name", sorted(SWEPT))
