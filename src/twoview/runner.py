@@ -9,7 +9,7 @@ import os
 import platform
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -246,24 +246,37 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     ``batch_size`` pairs go to each ``estimate_batch`` call (estimators that batch, e.g.
     ``learned``, run them together; the others loop over them one at a time).
 
-    Each estimator is built from its config, conf/estimator/<name>.yaml. Those that need a
-    checkpoint (:func:`twoview.estimators.requires_checkpoint`) take it from
-    ``checkpoints[name]``; without one they are skipped with a warning.
+    Each estimator is built from its config, conf/estimator/<name>.yaml. An entry
+    ``NAME@LABEL`` is another row of config NAME (e.g. ``learned@seed1``), reported as
+    ``NAME@LABEL``. ``checkpoints[entry]`` is a checkpoint path or a mapping of config
+    overrides for that row (``{ckpt: PATH, start: head}``). Rows whose config needs a
+    checkpoint (:func:`twoview.estimators.requires_checkpoint`) and get none are skipped
+    with a warning.
     """
-    configs = {name: _group_cfg("estimator", name) for name in estimators}
+    configs = {}
+    for entry in estimators:
+        cfg = _group_cfg("estimator", str(entry).split("@")[0])
+        row = checkpoints.get(entry)
+        overrides = row if isinstance(row, Mapping) else {"ckpt": row} if row else {}
+        for key, value in overrides.items():
+            if key not in cfg:
+                raise UsageError(f"checkpoints.{entry}: conf/estimator/"
+                                 f"{str(entry).split('@')[0]}.yaml has no key '{key}'")
+            cfg[key] = value
+        configs[str(entry)] = (cfg, bool(overrides.get("ckpt")))
     results = []
+    progress = context is None or bool(context.get("progress", True))
     for bench_name in benchmarks:
         dataset = _benchmark_dataset(_benchmark_cfg(bench_name, context), max_pairs,
-                                     progress=context is None or context.get("progress", True))
-        for est_name, est_cfg in configs.items():
-            if requires_checkpoint(est_cfg.name):
-                if not checkpoints.get(est_name):
-                    log.warning("no checkpoint for '%s', skipping it", est_name)
-                    continue
-                est_cfg.ckpt = checkpoints[est_name]
+                                     progress=progress)
+        for est_name, (est_cfg, has_ckpt) in configs.items():
+            if requires_checkpoint(est_cfg.name) and not has_ckpt:
+                log.warning("no checkpoint for '%s', skipping it", est_name)
+                continue
             result = evaluate(build_estimator(est_cfg), dataset, max_pairs=max_pairs,
                               desc=f"{bench_name}/{est_name}", benchmark=bench_name,
-                              batch_size=batch_size)
+                              batch_size=batch_size, progress=progress)
+            result.estimator = est_name
             result.write_json(out / bench_name / f"{est_name}.json")
             results.append(result)
     print("\n" + format_table(results))

@@ -139,3 +139,18 @@ def test_ddp_sim_fit_counts_each_val_pair_once(tmp_path: Path) -> None:
     rows = list(csv.DictReader((tmp_path / "csv" / "version_0" / "metrics.csv").open()))
     counts = [float(r["val/n_pairs"]) for r in rows if r.get("val/n_pairs")]
     assert counts == [5.0]
+
+
+def test_compare_rows_of_one_config_with_their_own_overrides(tmp_path: Path) -> None:
+    """``NAME@LABEL`` rows: the same config with other settings, on the same pairs."""
+    from twoview.runner import UsageError, compare
+
+    results = compare(["synthetic_hard"], ["ihls", "ihls@wide"],
+                      {"ihls@wide": {"magsac_threshold_px": 3.0}}, 2, tmp_path)
+    assert [r.estimator for r in results] == ["ihls", "ihls@wide"]
+    assert results[1].settings["magsac_threshold_px"] == 3.0
+    assert results[0].settings["magsac_threshold_px"] != 3.0
+    assert [p["id"] for p in results[0].per_pair] == [p["id"] for p in results[1].per_pair]
+    assert (tmp_path / "synthetic_hard" / "ihls@wide.json").exists()
+    with pytest.raises(UsageError, match="no key 'threshold'"):
+        compare(["synthetic_hard"], ["ihls@x"], {"ihls@x": {"threshold": 1.0}}, 2, tmp_path)
