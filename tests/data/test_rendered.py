@@ -14,7 +14,8 @@ import torch
 
 from twoview.data import RenderedTwoView
 from twoview.data.depth_matches import gt_matches
-from twoview.data.rendered import _textures, cast_rays
+from twoview.data.rendered import cast_rays
+from twoview.data.rendered_scene import _textures
 from twoview.geometry.warp import warp_points, warp_with_depth
 
 ROOT = Path(__file__).resolve().parents[2]
