@@ -16,7 +16,7 @@ split: ???
 num_pairs: ???
 # where the three splits of a cache live; the training and benchmark configs read
 # data.match_cache_dir (conf/data/rendered_lg.yaml), the same folder by default
-cache_root: ${paths.data_dir}/match_cache/rendered_lg
+cache_root: ~/.cache/twoview/match_cache/rendered_lg
 out_dir: ${cache_root}/${split}
 shard_size: 20
 # ground truth: V correspondences per pair for the loss, the inlier threshold (pixels of

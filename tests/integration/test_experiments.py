@@ -27,6 +27,14 @@ ROWS = ("ransac", "magsac", "dfe", "gradransac", "ihls", "ihls_e2e")
 TWINS = {"ransac": "synthetic_ransac", "magsac": "synthetic_magsac", "dfe": "synthetic_dfe",
          "gradransac": "synthetic_gradransac", "ihls": None, "ihls_e2e": "rendered_end2end"}
 NEEDS_DATA = ("megadepth_", "scannet_")
+NEEDS_CACHE = "rendered_lg_"
+"""Experiments on a built match cache: composed here on the tiny stub cache."""
+
+
+def _cache_overrides(experiment: str, request: pytest.FixtureRequest) -> list[str]:
+    if not experiment.startswith(NEEDS_CACHE):
+        return []
+    return [f"data.match_cache_dir={request.getfixturevalue('stub_match_cache')}"]
 
 
 def _compose(name: str, overrides: list[str]):
@@ -100,8 +108,9 @@ def _leaves(cfg) -> dict:
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_experiment_instantiates_for_train(experiment: str) -> None:
-    cfg = _compose("train", [f"experiment={experiment}"])
+def test_experiment_instantiates_for_train(experiment: str,
+                                           request: pytest.FixtureRequest) -> None:
+    cfg = _compose("train", [f"experiment={experiment}", *_cache_overrides(experiment, request)])
     if not cfg.trainable:
         est = instantiate(cfg.estimator)
         assert est.name == cfg.estimator.name
@@ -114,10 +123,11 @@ def test_experiment_instantiates_for_train(experiment: str) -> None:
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_experiment_composes_for_eval(experiment: str) -> None:
+def test_experiment_composes_for_eval(experiment: str, request: pytest.FixtureRequest) -> None:
     paths = ["data.root=/data/root", "data.index=/data/index"]
     cfg = _compose("eval", [f"experiment={experiment}", "ckpt=/some/run.ckpt",
-                            *(paths if experiment.startswith(NEEDS_DATA) else [])])
+                            *(paths if experiment.startswith(NEEDS_DATA) else []),
+                            *_cache_overrides(experiment, request)])
     bench = OmegaConf.to_container(cfg.benchmark, resolve=True)
     assert bench["name"]
     # the run record saves the whole resolved config: every interpolation must resolve

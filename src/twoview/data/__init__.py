@@ -1,7 +1,9 @@
 """Datasets and collation: the embedded synthetic two-view dataset, ScanNet and MegaDepth
-image pairs, and :class:`MatchedPairs` (an image-pair dataset run through a matcher)."""
+image pairs, :class:`MatchedPairs` (an image-pair dataset run through a matcher) and
+:class:`MatchCacheDataset` (a built match cache)."""
 
 from twoview.data.collate import collate_pairs
+from twoview.data.match_cache import MatchCacheDataset
 from twoview.data.matched import MatchedPairs
 from twoview.data.megadepth import MegaDepth1500, MegaDepthDataset
 from twoview.data.rendered import RenderedTwoView
@@ -18,6 +20,7 @@ from twoview.data.synthetic_outliers import OUTLIER_TYPE_NAMES, SYNTHETIC_TAU_SC
 
 __all__ = [
     "OUTLIER_TYPE_NAMES",
+    "MatchCacheDataset",
     "MatchedPairs",
     "MegaDepth1500",
     "MegaDepthDataset",

@@ -46,13 +46,19 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+PAD_MULTIPLE = 64
+"""Items are padded to a multiple of this many rows (not to ``max_matches``): a batch is
+padded to its longest item by :func:`twoview.data.collate_pairs`, so the head never runs on
+thousands of padding rows."""
+
+
 class MatchCacheDataset(Dataset):
-    """Items of a built match cache, padded to ``max_matches``.
+    """Items of a built match cache, at most ``max_matches`` matches each.
 
     Args:
         root: the cache folder (``~`` expanded).
-        max_matches: padded length M; a pair with more matches keeps the M most confident
-            (``tau[:, 0]``), in their original order.
+        max_matches: the most matches per item; a pair with more keeps the ``max_matches``
+            most confident (``tau[:, 0]``), in their original order.
         num_pairs: use the first ``num_pairs`` pairs (None: all the cache holds).
         verify: check each shard's sha256 against the manifest when it is first read.
         name: benchmark name (:func:`twoview.evaluation.evaluate`).
@@ -62,7 +68,8 @@ class MatchCacheDataset(Dataset):
         ValueError: more pairs asked than cached, a shard whose checksum differs, or a
             manifest without a tau schema.
 
-    Each item (M = ``max_matches``, V = the cache's ``num_gt``; padded rows zero, ``mask``
+    Each item (M = the kept matches rounded up to a multiple of :data:`PAD_MULTIPLE`, at
+    most ``max_matches``, at least 8; V = the cache's ``num_gt``; padded rows zero, ``mask``
     and ``is_inlier`` False): ``x0``, ``x1``: (M, 2) float32 pixels; ``tau``: (M, 4) float32
     (the matcher's channels, ``tau_schema``); ``mask``, ``is_inlier``: (M,) bool (labels
     from depth, for metrics and tests only); ``outlier_type``: (M,) int8, 0 inlier, 1
@@ -127,12 +134,13 @@ class MatchCacheDataset(Dataset):
             raise IndexError(f"index {index} out of range for {len(self)} pairs")
         z, j = self._shard(index)
         a, b = int(z["offsets"][j]), int(z["offsets"][j + 1])
-        n, m = b - a, self.max_matches
+        n = b - a
         keep = np.arange(a, b)
-        if n > m:
-            top = np.argsort(-z["tau"][a:b, 0], kind="stable")[:m]
+        if n > self.max_matches:
+            top = np.argsort(-z["tau"][a:b, 0], kind="stable")[:self.max_matches]
             keep = a + np.sort(top)
         k = len(keep)
+        m = min(max(-(-k // PAD_MULTIPLE) * PAD_MULTIPLE, 8), max(self.max_matches, k, 8))
 
         def pad(key: str, dtype: Any, fill: float = 0) -> torch.Tensor:
             src = z[key][keep]

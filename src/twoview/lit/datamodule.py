@@ -1,13 +1,14 @@
-"""LightningDataModule over the synthetic two-view splits."""
+"""LightningDataModules over the synthetic two-view splits and over a built match cache."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import Dataset
 
-from twoview.data import SyntheticTwoView
+from twoview.data import MatchCacheDataset, SyntheticTwoView
 from twoview.lit.common import SplitLoaders
 
 
@@ -85,3 +86,55 @@ class SyntheticDataModule(SplitLoaders):
             if kwargs is not None and name not in self.datasets:
                 dataset = SyntheticTwoView(seed=self.hparams.seed, **kwargs)
                 self.datasets[name] = CachedPairs(dataset) if self.hparams.cache else dataset
+
+
+class MatchCacheDataModule(SplitLoaders):
+    """Train / val / test loaders of a built match cache (:class:`MatchCacheDataset`).
+
+    The cache's splits are folders ``<match_cache_dir>/<split>`` (built by
+    ``scripts/build_match_cache.py``); their items have the synthetic keys, so the
+    geometry-head modules train on a real matcher's matches as on synthetic ones.
+
+    Args:
+        match_cache_dir: folder holding the split folders (``~`` expanded).
+        train, val, test: ``{"split": folder name, "num_pairs": first pairs or None}``;
+            ``test`` may be None.
+        max_matches: padded length M (a pair with more keeps its M most confident).
+        batch_size: pairs per device and step.
+        num_workers: DataLoader workers.
+
+    Raises:
+        FileNotFoundError: a split folder holds no cache (names the builder command).
+        ValueError: the splits' tau schemas differ.
+    """
+
+    def __init__(
+        self,
+        match_cache_dir: str,
+        train: dict | DictConfig,
+        val: dict | DictConfig,
+        test: dict | DictConfig | None = None,
+        max_matches: int = 2048,
+        batch_size: int = 8,
+        num_workers: int = 0,
+    ) -> None:
+        super().__init__()
+        self.split_kwargs = {"train": _kwargs(train), "val": _kwargs(val),
+                             "test": _kwargs(test) if test is not None else None}
+        self.save_hyperparameters({"match_cache_dir": str(match_cache_dir),
+                                   **self.split_kwargs, "max_matches": max_matches,
+                                   "batch_size": batch_size, "num_workers": num_workers},
+                                  logger=False)
+        self.datasets: dict[str, Dataset] = {}
+
+    def setup(self, stage: str | None = None) -> None:
+        root = Path(self.hparams.match_cache_dir).expanduser()
+        for name, kwargs in self.split_kwargs.items():
+            if kwargs is not None and name not in self.datasets:
+                self.datasets[name] = MatchCacheDataset(
+                    root / str(kwargs.get("split", name)), max_matches=self.hparams.max_matches,
+                    num_pairs=kwargs.get("num_pairs"), name=f"rendered_lg_{name}")
+        schemas = {ds.tau_schema for ds in self.datasets.values()}
+        if len(schemas) > 1:
+            raise ValueError(f"match cache splits under {root} have different tau schemas: "
+                             f"{sorted(schemas)}")
