@@ -34,9 +34,10 @@ import cv2
 import numpy as np
 import torch
 
-from twoview.estimators import available_estimators, build, requires_checkpoint
+from twoview.estimators import Estimator, available_estimators, requires_checkpoint
 from twoview.geometry import relative_pose_error, sampson_distance
 from twoview.models.matchers import LightGlueMatcher, Matcher, SIFTMatcher
+from twoview.runner import UsageError, build_estimator, estimator_config
 
 __all__ = ["MATCHERS", "MOTORCYCLE_CALIBRATION", "build_matcher", "estimator_names", "main",
            "motorcycle_pair", "parse_intrinsics", "run_demo", "save_match_figure"]
@@ -113,7 +114,7 @@ def _fundamental(res: Any, K0: np.ndarray, K1: np.ndarray) -> np.ndarray | None:
 
 def run_demo(
     image0: np.ndarray, image1: np.ndarray, K0: np.ndarray, K1: np.ndarray, *,
-    estimator: str = "magsac_px", matcher: Matcher | None = None,
+    estimator: str | Estimator = "magsac_px", matcher: Matcher | None = None,
     gt: tuple[np.ndarray, np.ndarray] | None = None, inlier_px: float = 2.0,
 ) -> dict[str, Any]:
     """Match a pair and estimate its relative pose.
@@ -122,7 +123,8 @@ def run_demo(
         image0, image1: (H, W) uint8 grayscale or (H, W, 3) uint8 RGB images (a LightGlue
             matcher gets the colour, SIFT the grayscale).
         K0, K1: (3, 3) intrinsics.
-        estimator: a registered estimator name.
+        estimator: an estimator, or the name of a config in conf/estimator that needs no
+            checkpoint (built with its validation-chosen settings, as eval.py builds it).
         matcher: the matcher (default ``SIFTMatcher()``).
         gt: optional ground truth ``(R (3, 3), t (3,))`` with X1 = R X0 + t.
         inlier_px: Sampson distance (pixels, under the estimated F) of the matches drawn
@@ -142,7 +144,14 @@ def run_demo(
     match_time = time.perf_counter() - start
     x0 = matches.kpts0.double().numpy()
     x1 = matches.kpts1.double().numpy()
-    res = build(estimator)(x0, x1, K0, K1, matches.tau.double().numpy())
+    est = build_estimator(estimator_config(estimator)) if isinstance(estimator, str) else estimator
+    # a one-pair batch carries the matcher's tau schema, which a learned head checks
+    batch = {"x0": torch.from_numpy(x0)[None], "x1": torch.from_numpy(x1)[None],
+             "tau": matches.tau.double()[None], "mask": torch.ones(1, len(x0), dtype=torch.bool),
+             "K0": torch.as_tensor(K0, dtype=torch.float64)[None],
+             "K1": torch.as_tensor(K1, dtype=torch.float64)[None],
+             "tau_schema": [matches.tau_schema]}
+    res = est.estimate_batch(batch)[0]
     F = _fundamental(res, K0, K1) if res.success else None
     inliers = np.zeros(len(x0), dtype=bool)
     if F is not None and len(x0):
@@ -157,7 +166,8 @@ def run_demo(
             torch.as_tensor(gt[0], dtype=torch.float64)[None],
             torch.as_tensor(gt[1], dtype=torch.float64)[None])
         err_R, err_t = float(e_R[0]), float(e_t[0])
-    return {"estimator": estimator, "n_matches": int(len(x0)), "n_inliers": int(inliers.sum()),
+    name = estimator if isinstance(estimator, str) else getattr(est, "name", type(est).__name__)
+    return {"estimator": name, "n_matches": int(len(x0)), "n_inliers": int(inliers.sum()),
             "err_R": err_R, "err_t": err_t, "F": F,
             "R": None if not res.success else np.asarray(res.R),
             "t": None if not res.success else np.asarray(res.t), "success": bool(res.success),
@@ -249,7 +259,10 @@ def _parser(estimators: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("--K1", help="intrinsics of image 1: fx,fy,cx,cy (default: K0)")
     p.add_argument("--matcher", default="sift", help=f"one of {', '.join(MATCHERS)} (default sift)")
     p.add_argument("--estimator", default="magsac_px",
-                   help=f"one of {', '.join(estimators)} (default magsac_px)")
+                   help=f"one of {', '.join(estimators)} (default magsac_px), or with --ckpt "
+                        "a trained one (learned, dfe, gradransac)")
+    p.add_argument("--ckpt", help="checkpoint of a trained estimator (its tau schema must be "
+                                  "the matcher's, e.g. a head trained on experiment=rendered_lg_*)")
     p.add_argument("--max-keypoints", type=int, default=None,
                    help="keypoint budget (default: the matcher's, SIFT 4096, LightGlue 2048)")
     p.add_argument("--ratio", type=float, default=0.8, help="SIFT: Lowe's ratio threshold")
@@ -272,9 +285,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit status (0 also when the estimate fails)."""
     estimators = estimator_names()
     args = _parser(estimators).parse_args(argv)
-    if args.estimator not in estimators:
+    trained = [n for n in available_estimators() if requires_checkpoint(n)]
+    if args.estimator not in (trained if args.ckpt else estimators):
         sys.exit(f"demo: unknown estimator {args.estimator!r}; choose from "
-                 f"{', '.join(estimators)}")
+                 f"{', '.join(estimators)}, or {', '.join(trained)} with --ckpt")
     if args.matcher not in MATCHERS:
         sys.exit(f"demo: unknown matcher {args.matcher!r}; choose from {', '.join(MATCHERS)}")
     if args.image0 or args.image1:
@@ -297,7 +311,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         matcher = build_matcher(args.matcher, args.max_keypoints, args.ratio, not args.no_mutual)
     except (FileNotFoundError, ValueError) as err:
         sys.exit(f"demo: {err}")
-    out = run_demo(image0, image1, K0, K1, estimator=args.estimator, matcher=matcher, gt=gt)
+    try:
+        cfg = estimator_config(args.estimator)
+        if args.ckpt:
+            cfg.ckpt = args.ckpt
+        estimator = build_estimator(cfg)
+    except (FileNotFoundError, ValueError, UsageError) as err:
+        sys.exit(f"demo: {err}")
+    try:
+        out = run_demo(image0, image1, K0, K1, estimator=estimator, matcher=matcher, gt=gt)
+    except ValueError as err:  # e.g. a head trained on another matcher's tau
+        sys.exit(f"demo: {str(err).splitlines()[0]}")
+    out["estimator"] = args.estimator
     out["matcher"] = args.matcher
     print(f"pair: {name}")
     print(f"matcher: {args.matcher} ({out['match_time_s']:.2f} s)  estimator: "

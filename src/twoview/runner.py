@@ -213,6 +213,12 @@ def _group_cfg(group: str, name: str) -> DictConfig:
     return OmegaConf.load(path)
 
 
+def estimator_config(name: str) -> DictConfig:
+    """conf/estimator/<name>.yaml, the settings eval.py uses (a :class:`UsageError` for an
+    unknown name); :func:`build_estimator` builds it."""
+    return _group_cfg("estimator", name)
+
+
 def _benchmark_cfg(name: str, context: DictConfig | None = None) -> DictConfig:
     """Load conf/benchmark/<name>.yaml; ``${data.*}`` and ``${matcher}`` resolve in context.
     The context's own benchmark, with its overrides, when it is the one named."""

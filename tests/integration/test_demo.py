@@ -96,3 +96,22 @@ def test_demo_lightglue_on_given_images(tmp_path: Path) -> None:
     assert res["matcher"] == "aliked_lightglue" and res["n_matches"] > 200
     assert res["err_R"] < 1.0 and res["err_t"] < 3.0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_runs_a_trained_head_and_refuses_a_foreign_tau_schema(
+        tmp_path: Path, save_checkpoint) -> None:
+    """--ckpt: a learned head through the demo; a head trained on synthetic tau refuses
+    SIFT's tau in one line instead of reading it as its own channels."""
+    from hydra import compose, initialize_config_dir
+
+    from twoview.lit import GeometryHeadModule
+
+    conf = Path(__file__).resolve().parents[2] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[
+            "model.g_init.widths=[8]", "model.g_ref.widths=[8]", "model.init=null"])
+    ckpt = save_checkpoint(GeometryHeadModule(model=cfg.module.model, loss=cfg.module.loss),
+                           tmp_path / "head.ckpt")
+    with pytest.raises(SystemExit, match="^demo: .*tau"):
+        demo.main(["--estimator", "learned", "--ckpt", str(ckpt),
+                   "--png", str(tmp_path / "b.png")])
