@@ -241,8 +241,9 @@ class LearnedEstimator(Estimator):
         self.head.eval()
         try:
             with torch.no_grad():
-                out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema,
-                                start=self.start_module)
+                # heads without a start of their own (DFE, ∇-RANSAC) take no start
+                extra = {} if self.start_module is None else {"start": self.start_module}
+                out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, **extra)
         finally:
             self.head.train(was_training)
         pick = 0 if self.polish_from == "start" else -1
