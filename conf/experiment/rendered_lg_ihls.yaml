@@ -13,9 +13,15 @@ defaults:
 
 model:
   tau_schema: ${twoview_cache_tau_schema:${data.match_cache_dir}/train}
+# 5 epochs of the 220-pair cache and 40 validation pairs: the schedule of the measured
+# 3-seed table (docs/RESULTS.md); LightGlue's matches are clean, and validation AUC@5
+# stops moving after the first epoch
 trainer:
-  max_epochs: 30
+  max_epochs: 5
   max_time: "00:00:25:00"
+data:
+  val:
+    num_pairs: 40
 final_eval:
   benchmarks: [rendered_lg]
   max_pairs: null

@@ -220,3 +220,14 @@ def test_experiment_configs_compose(name):
         with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
             ecfg = compose(config_name="eval", overrides=[f"estimator={est}", "ckpt=x.ckpt"])
         assert ecfg.estimator.name == est
+
+
+def test_trained_baselines_report_their_settings() -> None:
+    """Results tables call settings() on every estimator: the DFE and grad-RANSAC heads have
+    no refinement-step count or start of their own, and must still report."""
+    b = _batch(1, lo=64, hi=96)
+    for name, head in (("dfe", _dfe(8, 2)), ("gradransac", _grad(8, 16))):
+        est = build(name, head=head)
+        settings = est.settings()
+        assert "eval_iterations" not in settings and "num_hypotheses" not in settings
+        assert len(est.estimate_batch(b)) == 1

@@ -77,8 +77,7 @@ class LearnedEstimator(Estimator):
     """
 
     name = "learned"
-    reported = ("start", "polish_from", "head.eval_iterations", "polish_iterations",
-                "polish_kernel_px")
+    reported = ("start", "polish_from", "polish_iterations", "polish_kernel_px")
     chunk_pairs = 4
     min_matches = 8
 
@@ -183,6 +182,8 @@ class LearnedEstimator(Estimator):
         """The reported knobs, plus the start's threshold and iteration cap (``start="poselib"``)
         or the head's eval-mode hypothesis count (a guided start)."""
         out = super().settings()
+        if hasattr(self.head, "eval_iterations"):  # DFE and grad-RANSAC heads have none
+            out["eval_iterations"] = self.head.eval_iterations
         init = getattr(self.head, "init", None)
         if self.start_module is not None:
             out["start_threshold_px"] = self.start_module.threshold_px
