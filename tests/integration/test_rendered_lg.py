@@ -61,7 +61,9 @@ def test_train_rendered_lg_ihls_on_a_tiny_cache(stub_match_cache: Path, tmp_path
     out = tmp_path / "run"
     proc = _run("train.py", "experiment=rendered_lg_ihls",
                 f"data.match_cache_dir={stub_match_cache}", "+trainer.max_steps=2",
-                "trainer.max_epochs=1", "data.batch_size=2", f"hydra.run.dir={out}")
+                "trainer.max_epochs=1", "data.batch_size=2",
+                "data.val.num_pairs=null",  # the stub cache's val split holds 2 pairs
+                f"hydra.run.dir={out}")
     assert proc.returncode == 0, proc.stderr[-4000:]
     table = (out / "final_eval" / "table.md").read_text()
     for est in ("ransac", "magsac_px", "poselib", "ihls", "learned"):
