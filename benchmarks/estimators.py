@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from hydra.utils import instantiate
 from ihls import resolve_device
 from omegaconf import OmegaConf
 
@@ -42,6 +41,7 @@ from twoview.models import (
     IHLSSolver,
     WeightNet,
 )
+from twoview.runner import build_estimator, estimator_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf" / "estimator"
@@ -71,13 +71,6 @@ def parse_knobs(text: str) -> dict[str, Any]:
         except ValueError:
             out[name] = value
     return out
-
-
-def from_config(name: str) -> Estimator:
-    """conf/estimator/<name>.yaml, instantiated as eval.py does (classic estimators)."""
-    return instantiate(OmegaConf.create({"ckpt": None,
-                                         "estimator": OmegaConf.load(CONF / f"{name}.yaml")})
-                       .estimator)
 
 
 def tiny_head() -> GeometryHead:
@@ -149,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
-        rows.append((name, from_config(name), 1))
+        rows.append((name, build_estimator(estimator_config(name)), 1))
     results = run_rows(rows, pairs, args.batch_size, args.benchmark)
 
     print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "

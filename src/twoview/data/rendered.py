@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from twoview.data.rendered_cameras import sample_orbit_cameras
+from twoview.data.rendered_cameras import sample_intrinsics, sample_orbit_cameras
 from twoview.data.rendered_scene import (
     ROOM_PLANES,
     TEXTURE_NAMES,
@@ -71,12 +71,7 @@ def sample_cameras(rng: np.random.Generator, image_size: Sequence[int],
         K0, K1: (3, 3); T0, T1: (4, 4) world-to-camera poses, with relative rotation at most
         ``max_rotation_deg`` and baseline length in ``baseline`` (metres).
     """
-    h, w = int(image_size[0]), int(image_size[1])
-    f = rng.uniform(0.8, 1.1) * w
-    K0 = np.array([[f, 0, (w - 1) / 2 + rng.uniform(-3, 3)],
-                   [0, f, (h - 1) / 2 + rng.uniform(-3, 3)], [0, 0, 1]])
-    K1 = K0.copy()
-    K1[:2, :2] *= rng.uniform(0.95, 1.05)
+    K0, K1 = sample_intrinsics(rng, image_size)
     c0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), rng.uniform(-1.0, -0.5)])
     target = np.array([rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.6), rng.uniform(3.0, 5.0)])
     R0 = _look_at(c0, target, rng.uniform(-0.08, 0.08))

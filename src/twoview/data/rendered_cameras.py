@@ -30,6 +30,19 @@ def relative_rotation_deg(T0: np.ndarray, T1: np.ndarray) -> float:
     return float(np.rad2deg(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
 
 
+def sample_intrinsics(rng: np.random.Generator,
+                      image_size: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """K0, K1 (3, 3) of a rendered pair: a focal length of 0.8-1.1 image widths, the
+    principal point within 3 px of the centre, view 1's focal lengths within 5 % of view 0's."""
+    h, w = int(image_size[0]), int(image_size[1])
+    f = rng.uniform(0.8, 1.1) * w
+    K0 = np.array([[f, 0, (w - 1) / 2 + rng.uniform(-3, 3)],
+                   [0, f, (h - 1) / 2 + rng.uniform(-3, 3)], [0, 0, 1]])
+    K1 = K0.copy()
+    K1[:2, :2] *= rng.uniform(0.95, 1.05)
+    return K0, K1
+
+
 def _pose(R: np.ndarray, c: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, -R @ c
@@ -97,11 +110,7 @@ def sample_orbit_cameras(
     if not 0.0 <= lo <= hi <= 90.0:
         raise ValueError(f"rotation_deg must satisfy 0 <= min <= max <= 90, got {[lo, hi]}")
     h, w = int(image_size[0]), int(image_size[1])
-    f = rng.uniform(0.8, 1.1) * w
-    K0 = np.array([[f, 0, (w - 1) / 2 + rng.uniform(-3, 3)],
-                   [0, f, (h - 1) / 2 + rng.uniform(-3, 3)], [0, 0, 1]])
-    K1 = K0.copy()
-    K1[:2, :2] *= rng.uniform(0.95, 1.05)
+    K0, K1 = sample_intrinsics(rng, image_size)
     x_lo, y_floor, z_lo = scene.origin[0]
     x_hi, z_hi = x_lo + scene.extent[0, 0], z_lo + scene.extent[0, 1]
     y_ceil = scene.origin[1, 1]
