@@ -16,6 +16,8 @@ ckpt: ${ckpt}
 start: poselib
 start_threshold_px: 2.0
 start_max_iterations: 300
+# that start searches only the matches with gamma_0 above this (at least the best 32)
+start_min_weight: 0.0
 # "start": polish the start's pose with the final weights gamma_M; "final": polish F_M's pose
 polish_from: start
 # refinement steps M of the head in eval mode (shared g_ref, any M >= 0)

@@ -60,7 +60,8 @@ def test_jacobian_matches_forward_mode_autograd(geo: SimpleNamespace) -> None:
                                                                .expand(3, 5),))[1]
                            for k in range(5)], dim=-1)
     terms = refine_mod._sampson_residual(refine_mod._fundamental(R, t, K0i, K1i), x0h, x1h)
-    analytic = refine_mod._sampson_jacobian(R, t, basis, K0i, K1i, x0h, x1h, terms)
+    outer = (x1h[..., :, None] * x0h[..., None, :]).flatten(-2)
+    analytic = refine_mod._sampson_jacobian(R, t, basis, K0i, K1i, x0h, x1h, outer, terms)
     assert analytic.shape == (3, 40, 5)
     assert float((analytic - numeric).abs().max()) < 1e-9 * float(numeric.abs().max())
 

@@ -79,3 +79,19 @@ def test_learned_estimator_sets_the_test_time_steps(batch):
         torch.testing.assert_close(torch.from_numpy(res.F), F0[i])
     build("learned", head=head, eval_iterations=3)
     assert head.num_steps == 3
+
+
+def test_solve_last_false_skips_only_the_last_solve(batch):
+    """Without the last IHLS solve, the weights are the full unroll's and F stops at F_{M-1}."""
+    torch.set_num_threads(1)
+    head = _head(eval_iterations=3).eval()
+    with torch.no_grad():
+        full = _run(head, batch)
+        short = head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], batch["K0"],
+                     batch["K1"], solve_last=False)
+    assert len(short["F"]) == 3 and len(short["weights"]) == 4
+    assert short["iterations"].shape == (2, 2)
+    for m in range(3):
+        torch.testing.assert_close(short["F"][m], full["F"][m])
+    for m in range(4):
+        torch.testing.assert_close(short["weights"][m], full["weights"][m])

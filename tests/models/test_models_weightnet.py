@@ -160,6 +160,33 @@ class TestWeightNet:
         for a, b in zip(net.buffers(), ref_net.buffers(), strict=True):
             torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
 
+    def test_folded_inference_equals_the_reference(self):
+        """Eval mode without autograd folds ContextNorm and BatchNorm into one affine map per
+        block and runs pair by pair: same weights as the gather/scatter net to 1e-12 in
+        float64 (holes, NaN padding, non-trivial running statistics and affine terms), and
+        a pair's weights do not depend on its batch, bit for bit."""
+        torch.manual_seed(9)
+        net = WeightNet(10, (32, 32, 16)).double().eval()
+        with torch.no_grad():
+            for module in net.modules():
+                if isinstance(module, nn.BatchNorm1d):
+                    module.running_mean.uniform_(-0.5, 0.5)
+                    module.running_var.uniform_(0.5, 2.0)
+                    module.weight.uniform_(0.5, 1.5)
+                    module.bias.uniform_(-0.2, 0.2)
+        mask = _mask([40, 17, 29, 8], 40)
+        mask[2, 5] = mask[0, 11] = False
+        feats = torch.randn(4, 40, 10, dtype=torch.float64) + 3.0  # off-centre channels
+        feats[~mask] = float("nan")
+        with torch.no_grad():
+            assert net._folded_inference()
+            fast = net.logits(feats, mask)
+            alone = net.logits(feats[2:3], mask[2:3])
+        ref = _reference_logits(net, feats, mask)
+        torch.testing.assert_close(fast, ref, atol=1e-12, rtol=0)
+        assert torch.equal(alone[0], fast[2])
+        assert not net.train()._folded_inference()
+
     def test_sync_batchnorm_conversion_keeps_masking(self):
         torch.manual_seed(6)
         net = WeightNet(6, (8, 8))

@@ -75,12 +75,22 @@ def test_matches_poselib_on_the_same_ordered_matches() -> None:
     assert min(np.abs(Fn - F_ref).max(), np.abs(Fn + F_ref).max()) < 1e-9
 
 
-def test_too_few_candidates_fall_back_to_the_weighted_eight_point() -> None:
+def test_a_strict_min_weight_keeps_the_best_32_candidates() -> None:
     p = _pair_with_second_motion(7)
-    start = PoseLibStart(min_weight=0.95)  # no gamma above it
-    F, inl, (c0, c1, g) = _run(start, p)
+    g = p["gamma"].clone()
+    g[0, :200] = 0.6  # nothing passes min_weight=0.95; the 32 best are 40..71
+    g[0, 40:72] = 0.9
+    _, inl, _ = _run(PoseLibStart(min_weight=0.95, refine_iterations=0), p, g)
+    assert bool(inl.any()) and not bool(inl[0, :40].any()) and not bool(inl[0, 72:].any())
+
+
+def test_too_few_valid_matches_fall_back_to_the_weighted_eight_point() -> None:
+    p = _pair_with_second_motion(7)
+    p["mask"] = p["mask"].clone()
+    p["mask"][0, 4:] = False
+    g = p["gamma"] * p["mask"]
     c0, c1, T0, T1 = _frame(p)
-    Fc, _ = start(c0, c1, T0, T1, p["x0"], p["x1"], g, p["mask"], K0=K, K1=K)
+    Fc, inl = PoseLibStart()(c0, c1, T0, T1, p["x0"], p["x1"], g, p["mask"], K0=K, K1=K)
     ref = weighted_eight_point(c0, c1, g)
     assert torch.allclose(Fc, ref / ref.flatten(1).norm(dim=1)[:, None, None])
     assert not bool(inl.any())

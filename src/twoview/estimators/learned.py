@@ -18,7 +18,7 @@ from twoview.estimators.base import Estimator, EstimatorResult, register
 from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.geometry import essential_from_fundamental, weighted_pose_from_essential
 from twoview.geometry.refine import cheirality_voters
-from twoview.models import PoseLibStart
+from twoview.models import GeometryHead, PoseLibStart
 
 __all__ = ["LearnedEstimator"]
 
@@ -65,6 +65,8 @@ class LearnedEstimator(Estimator):
             LO-RANSAC on the matches in the PROSAC order of gamma_0.
         start_threshold_px, start_max_iterations: that start's inlier threshold (pixels,
             Sampson) and iteration cap.
+        start_min_weight: that start searches only the matches with gamma_0 above it (at
+            least the 32 best; 0: all), see :class:`twoview.models.PoseLibStart`.
         polish_from: "final" polishes the pose of the head's F_M; "start" polishes the
             pose of its F_0 (with a calibrated start, its 5-point pose), still weighted by
             the final gamma_M, so the refinement steps only re-weight the matches.
@@ -88,6 +90,7 @@ class LearnedEstimator(Estimator):
         num_hypotheses: int | None = None, score_points: int | None = None,
         start: str = "head", start_threshold_px: float = 2.0,
         start_max_iterations: int = 1000, polish_from: str = "final",
+        start_min_weight: float = 0.0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
@@ -122,7 +125,8 @@ class LearnedEstimator(Estimator):
         self.start = start
         self.start_module = (PoseLibStart(threshold_px=start_threshold_px,
                                           max_iterations=start_max_iterations,
-                                          min_iterations=min(100, int(start_max_iterations)))
+                                          min_iterations=min(100, int(start_max_iterations)),
+                                          min_weight=start_min_weight)
                              if start == "poselib" else None)
         self.polish_from = polish_from
         self.device = torch.device(device)
@@ -138,6 +142,7 @@ class LearnedEstimator(Estimator):
         num_hypotheses: int | None = None, score_points: int | None = None,
         start: str = "head", start_threshold_px: float = 2.0,
         start_max_iterations: int = 1000, polish_from: str = "final",
+        start_min_weight: float = 0.0,
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
@@ -149,8 +154,8 @@ class LearnedEstimator(Estimator):
                 (0.5 when absent).
             eval_iterations, num_hypotheses, score_points: see the class docstring (None:
                 the checkpoint's head settings).
-            start, start_threshold_px, start_max_iterations, polish_from: see the class
-                docstring.
+            start, start_threshold_px, start_max_iterations, start_min_weight, polish_from:
+                see the class docstring.
             polish_iterations, polish_kernel_px: None uses the module's hyperparameters
                 (10 and 1.0 when absent), so eval polishes as validation did.
 
@@ -174,7 +179,8 @@ class LearnedEstimator(Estimator):
                   polish_kernel_px=polish_kernel_px, num_hypotheses=num_hypotheses,
                   score_points=score_points, start=start,
                   start_threshold_px=start_threshold_px,
-                  start_max_iterations=start_max_iterations, polish_from=polish_from)
+                  start_max_iterations=start_max_iterations, polish_from=polish_from,
+                  start_min_weight=start_min_weight)
         est.checkpoint = str(path)
         return est
 
@@ -188,6 +194,7 @@ class LearnedEstimator(Estimator):
         if self.start_module is not None:
             out["start_threshold_px"] = self.start_module.threshold_px
             out["start_max_iterations"] = self.start_module.max_iterations
+            out["start_min_weight"] = self.start_module.min_weight
         elif init is not None and hasattr(init, "eval_num_hypotheses"):
             out["num_hypotheses"] = init.eval_num_hypotheses
         return out
@@ -243,7 +250,11 @@ class LearnedEstimator(Estimator):
         try:
             with torch.no_grad():
                 # heads without a start of their own (DFE, ∇-RANSAC) take no start
-                extra = {} if self.start_module is None else {"start": self.start_module}
+                extra: dict[str, Any] = {}
+                if self.start_module is not None:
+                    extra["start"] = self.start_module
+                if self.polish_from == "start" and isinstance(self.head, GeometryHead):
+                    extra["solve_last"] = False  # F_M is never read: only gamma_M is
                 out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, **extra)
         finally:
             self.head.train(was_training)
@@ -339,7 +350,7 @@ def build_learned(
     polish_iterations: int | None = None, polish_kernel_px: float | None = None,
     num_hypotheses: int | None = None, score_points: int | None = None,
     start: str = "head", start_threshold_px: float = 2.0, start_max_iterations: int = 1000,
-    polish_from: str = "final",
+    polish_from: str = "final", start_min_weight: float = 0.0,
 ) -> LearnedEstimator:
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
@@ -360,7 +371,8 @@ def build_learned(
                                                 score_points=score_points, start=start,
                                                 start_threshold_px=start_threshold_px,
                                                 start_max_iterations=start_max_iterations,
-                                                polish_from=polish_from)
+                                                polish_from=polish_from,
+                                                start_min_weight=start_min_weight)
     thr = 0.5 if inlier_threshold is None else inlier_threshold
     return LearnedEstimator(
         head, device=device, mode=mode, inlier_threshold=thr, eval_iterations=eval_iterations,
@@ -368,4 +380,4 @@ def build_learned(
         polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px,
         num_hypotheses=num_hypotheses, score_points=score_points, start=start,
         start_threshold_px=start_threshold_px, start_max_iterations=start_max_iterations,
-        polish_from=polish_from)
+        polish_from=polish_from, start_min_weight=start_min_weight)

@@ -50,31 +50,28 @@ def _sampson_residual(F: Tensor, x0h: Tensor, x1h: Tensor) -> tuple[Tensor, ...]
 
 def _sampson_jacobian(
     R: Tensor, t: Tensor, basis: Tensor, K0inv: Tensor, K1inv: Tensor, x0h: Tensor,
-    x1h: Tensor, terms: tuple[Tensor, ...],
+    x1h: Tensor, outer: Tensor, terms: tuple[Tensor, ...],
 ) -> Tensor:
     """(B, N, 5) Jacobian of the residual along the tangent moves (R + [w]_x R, t + basis a).
 
     Closed form: each move changes F by dF_k (B, 5, 3, 3); the residual num / sqrt(den2)
     changes by d num / sqrt(den2) - num d den2 / (2 den2^1.5). Both derivatives are linear
-    in dF: d num = <x1 x0^T, dF> and d den2 = 2 <Q, dF> with Q the (B, N, 3, 3) outer
-    products of the lines and the points, so each is one (N, 9) x (9, 5) product. Checked
-    against forward-mode autograd in the tests.
+    in dF: d num = <x1 x0^T, dF> (``outer``, the (B, N, 9) flattened x1 x0^T, fixed across
+    iterations) and d den2 = 2 (<(F x0)_{:2} x0^T, dF_{:2,:}> + <x1 (F^T x1)_{:2}^T,
+    dF_{:,:2}>), so each is a product with a (9, 5) or (6, 5) matrix. Checked against
+    forward-mode autograd in the tests.
     """
     _, Fx0, Ftx1, num, den2 = terms
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     dR = _skew(eye)[None] @ R[:, None]  # (B, 3, 3, 3): [e_k]_x R
     d_rot = _skew(t)[:, None] @ dR
     d_trans = _skew(basis.mT) @ R[:, None]  # (B, 2, 3, 3): [b_k]_x R
-    dF = K1inv.mT[:, None] @ torch.cat([d_rot, d_trans], dim=1) @ K0inv[:, None]
-    dF = dF.flatten(-2).mT  # (B, 9, 5)
-    outer = (x1h[..., :, None] * x0h[..., None, :]).flatten(-2)  # (B, N, 9)
-    lines = torch.zeros_like(x0h[..., None] * x0h[..., None, :])  # (B, N, 3, 3)
-    lines[..., :2, :] = Fx0[..., :2, None] * x0h[..., None, :]
-    lines[..., :, :2] += x1h[..., :, None] * Ftx1[..., None, :2]
-    dnum = outer @ dF
-    dden2 = 2.0 * (lines.flatten(-2) @ dF)
-    den = den2.sqrt()[..., None]
-    return dnum / den - 0.5 * num[..., None] * dden2 / (den * den2[..., None])
+    dF = K1inv.mT[:, None] @ torch.cat([d_rot, d_trans], dim=1) @ K0inv[:, None]  # (B,5,3,3)
+    dnum = outer @ dF.flatten(-2).mT
+    rows = (Fx0[..., :2, None] * x0h[..., None, :]).flatten(-2)  # (B, N, 6)
+    cols = (x1h[..., :, None] * Ftx1[..., None, :2]).flatten(-2)  # (B, N, 6)
+    dden2 = 2.0 * (rows @ dF[:, :, :2, :].flatten(-2).mT + cols @ dF[:, :, :, :2].flatten(-2).mT)
+    return (dnum - 0.5 * (num / den2)[..., None] * dden2) * den2.rsqrt()[..., None]
 
 
 def _robust_cost(e: Tensor, weights: Tensor, kernel_px: float | None) -> tuple[Tensor, Tensor]:
@@ -141,14 +138,15 @@ def refine_pose(
     lam = torch.full((dims["B"],), float(damping), dtype=f64, device=R.device)
     eye5 = torch.eye(5, dtype=f64, device=R.device)
 
+    outer = (x1h[..., :, None] * x0h[..., None, :]).flatten(-2)  # (B, N, 9)
     basis = _tangent_basis(t)
     terms = _sampson_residual(_fundamental(R, t, K0inv, K1inv), x0h, x1h)
     cost, irls = _robust_cost(terms[0], w, kernel_px)
     for _ in range(iterations):
-        J = _sampson_jacobian(R, t, basis, K0inv, K1inv, x0h, x1h, terms)
+        J = _sampson_jacobian(R, t, basis, K0inv, K1inv, x0h, x1h, outer, terms)
         JW = J * irls[..., None]
         H = JW.mT @ J
-        g = (JW * terms[0][..., None]).sum(1)
+        g = (JW.mT @ terms[0][..., None])[..., 0]
         diag = torch.diagonal(H, dim1=-2, dim2=-1).clamp_min(1e-12)
         Hd = H + lam[:, None, None] * torch.diag_embed(diag) + 1e-15 * eye5
         step = -torch.linalg.solve(Hd, g[..., None])[..., 0]

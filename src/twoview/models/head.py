@@ -251,6 +251,7 @@ class GeometryHead(nn.Module):
         *,
         tau_schema: Any = None,
         start: nn.Module | None = None,
+        solve_last: bool = True,
     ) -> dict[str, Any]:
         """Estimate the two-view geometry of a padded batch of matches.
 
@@ -266,6 +267,11 @@ class GeometryHead(nn.Module):
             start: a start module that replaces the head's own ``init`` for this call (same
                 call contract, e.g. :class:`twoview.models.PoseLibStart` at test time);
                 None: the head's ``init``.
+            solve_last: False skips the last IHLS solve: step M then only computes
+                gamma_M, so ``"F"`` (and ``"E"``) hold F_0 .. F_{M-1} (M entries; F_0 alone
+                when M = 0) and the per-solve outputs have M - 1 columns. For callers that
+                need the final weights but not F_M (the learned estimator's
+                ``polish_from="start"``).
 
         Returns:
             dict with
@@ -305,13 +311,17 @@ class GeometryHead(nn.Module):
             Fc, _ = init(c0, c1, T0, T1, x0d, x1d, gamma, m, K0=K0, K1=K1)
         frames, weights = [Fc], [gamma]
         its, kkts, degs, convs = [], [], [], []
-        for _ in range(self.num_steps):
+        steps = self.num_steps
+        for step in range(steps):
             F_prev = self._to_pixels(Fc, T0, T1)
             r = symmetric_epipolar_distance(x0d, x1d, F_prev)
             r = r.clamp_max(self.residual_clamp) / self.residual_clamp
             r = torch.where(m, r, zero)
             feats = torch.cat([base, r[..., None], gamma[..., None]], dim=-1)
             gamma = self.g_ref(feats, m).to(f64) * w
+            if not solve_last and step == steps - 1:
+                weights.append(gamma)
+                break
             f0 = Fc.detach().flatten(-2) if self.solver.warm_start else None
             res = self.solver(EpipolarRows(c0, c1, gamma), f0)
             Fc = _unit_frobenius(project_rank2(res.f.to(f64).unflatten(-1, (3, 3))))

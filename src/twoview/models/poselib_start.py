@@ -26,6 +26,9 @@ from twoview.geometry.poselib_bridge import relative_pose
 __all__ = ["PoseLibStart"]
 
 _MIN_INLIERS = 5
+_MIN_CANDIDATES = 32
+"""With ``min_weight``, a pair where fewer matches pass keeps its best 32 by gamma_0, so a
+pair the net is unsure about still gets a search rather than the 8-point fallback."""
 
 
 class PoseLibStart(nn.Module):
@@ -36,7 +39,9 @@ class PoseLibStart(nn.Module):
         max_iterations: RANSAC iteration cap (>= 1); PROSAC finds good models early, so a
             low cap trades little accuracy for speed.
         min_iterations: RANSAC iteration floor (<= ``max_iterations``).
-        min_weight: only matches with gamma_0 > min_weight take part (0: all valid ones).
+        min_weight: only matches with gamma_0 > min_weight take part (0: all valid ones;
+            at least the best 32 valid ones by gamma_0). Fewer, cleaner candidates make
+            each PoseLib iteration cheaper and let its confidence test stop it earlier.
         refine_iterations: iterations of PoseLib's final refinement (>= 0).
         seed: PoseLib's RANSAC seed.
     """
@@ -102,10 +107,12 @@ class PoseLibStart(nn.Module):
         inliers = np.zeros((b, n), dtype=bool)
         found = np.zeros(b, dtype=bool)
         for i in range(b):
-            idx = np.flatnonzero(m[i] & (g[i] > self.min_weight))
-            if idx.size < _MIN_INLIERS:
+            valid = np.flatnonzero(m[i])
+            if valid.size < _MIN_INLIERS:
                 continue
-            order = idx[np.argsort(-g[i, idx], kind="stable")]
+            order = valid[np.argsort(-g[i, valid], kind="stable")]
+            keep = int((g[i, order] > self.min_weight).sum())
+            order = order[:max(keep, min(_MIN_CANDIDATES, order.size))]
             R, t, inl, _ = relative_pose(p0[i, order], p1[i, order], k0[i], k1[i],
                                          self.ransac_options(), self.refine_iterations)
             norm = float(np.linalg.norm(t))

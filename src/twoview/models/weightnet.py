@@ -217,6 +217,26 @@ class _Block(nn.Module):
         y = F.leaky_relu(self.bn(y), self.negative_slope)
         return x + y if self.residual else y
 
+    def inference(self, x: Tensor) -> Tensor:
+        """The eval-mode block on the (n, C) rows of one pair, without autograd.
+
+        Context norm and the frozen BatchNorm are both per-channel affine maps here, so they
+        fold into one scale and shift: a single pass instead of the several of the packed
+        training path (the statistics and the result are the same up to rounding).
+        """
+        y = F.linear(x, self.conv.weight[..., 0])
+        y = y.sub_(y.mean(0))  # torch.var_mean is several times slower on CPU
+        var = y.square().mean(0)
+        norm = self.bn.norm
+        bn_scale = torch.rsqrt(norm.running_var + norm.eps)
+        scale = torch.rsqrt(var + self.cn.eps) * bn_scale
+        shift = -norm.running_mean * bn_scale
+        if norm.affine:
+            scale = scale * norm.weight
+            shift = shift * norm.weight + norm.bias
+        y = F.leaky_relu_(y.mul_(scale).add_(shift), self.negative_slope)
+        return y.add_(x) if self.residual else y
+
 
 class WeightNet(nn.Module):
     """DFE-style per-match weight network with a sigmoid output (g_init / g_ref of IHLS).
@@ -276,12 +296,42 @@ class WeightNet(nn.Module):
             raise ValueError(
                 f"features: expected shape (B, N, {self.in_channels}), got {tuple(features.shape)}"
             )
+        if self._folded_inference():
+            return self._inference_logits(features, mask)
         packing = Packing.from_mask(mask)
         x = packing.pack(features).to(self.out.weight.dtype)  # (K, C)
         for block in self.blocks:
             x = block(x, packing)
         logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]  # (K,)
         return packing.unpack(logits)
+
+    def _folded_inference(self) -> bool:
+        """Eval mode, no autograd and frozen BatchNorm statistics everywhere."""
+        return (not self.training and not torch.is_grad_enabled()
+                and all(not b.bn.training and b.bn.norm.running_var is not None
+                        for b in self.blocks))
+
+    def _inference_logits(self, features: Tensor, mask: Tensor) -> Tensor:
+        """:meth:`logits` pair by pair with :meth:`_Block.inference` (same outputs up to
+        rounding; each pair's rows are dense, so a pair's result is independent of its
+        batch)."""
+        valid = mask != 0
+        out = torch.zeros(mask.shape, dtype=self.out.weight.dtype, device=features.device)
+        full = valid.all(1).tolist()
+        for i in range(mask.shape[0]):
+            idx = None if full[i] else valid[i].nonzero().squeeze(1)
+            x = features[i] if idx is None else features[i].index_select(0, idx)
+            if x.shape[0] == 0:
+                continue
+            x = x.to(self.out.weight.dtype)
+            for block in self.blocks:
+                x = block.inference(x)
+            logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]
+            if idx is None:
+                out[i] = logits
+            else:
+                out[i].index_copy_(0, idx, logits)
+        return out
 
     def forward(self, features: Tensor, mask: Tensor) -> Tensor:
         """Predict one weight per match: the sigmoid of :meth:`logits`.
