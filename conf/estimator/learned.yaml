@@ -11,13 +11,14 @@ ckpt: ${ckpt}
 #     --grid "start=poselib;polish_from=final,start;start_max_iterations=100,300,1000,10000"
 #   ... --grid "start=poselib;polish_from=start;start_max_iterations=300;eval_iterations=1,2"
 #   ... --grid "start=poselib;polish_from=start;start_max_iterations=300;start_threshold_px=1.5,3"
+#   ... --num-pairs 500 --tolerance 0.25 --grid "start=poselib;polish_from=start;start_max_iterations=300,1000;eval_iterations=1,2;start_min_weight=0,0.5,0.6,0.7,0.8;polish_iterations=5,10"
 # F_0: "poselib" (PoseLib's calibrated LO-RANSAC, PROSAC-ordered by gamma_0) or "head" (the
 # checkpoint's own start, e.g. the guided 8-point search)
 start: poselib
 start_threshold_px: 2.0
 start_max_iterations: 300
 # that start searches only the matches with gamma_0 above this (at least the best 32)
-start_min_weight: 0.0
+start_min_weight: 0.5
 # "start": polish the start's pose with the final weights gamma_M; "final": polish F_M's pose
 polish_from: start
 # refinement steps M of the head in eval mode (shared g_ref, any M >= 0)
@@ -27,5 +28,5 @@ num_hypotheses: null
 score_points: null
 # pose polish (weighted, Cauchy-robust LM on the pixel Sampson error); null = the
 # checkpoint's module setting (10 steps, 1 px); estimator.polish_iterations=0 turns it off
-polish_iterations: null
+polish_iterations: 10
 polish_kernel_px: null

@@ -52,7 +52,8 @@ def test_sweep_is_on_validation_and_its_command_is_in_the_config(name: str) -> N
     assert record["command"] in text, f"conf/estimator/{name}.yaml must name its sweep command"
 
 
-LEARNED = ("learned_start", "learned_eval_iterations", "learned_start_threshold")
+LEARNED = ("learned_start", "learned_eval_iterations", "learned_start_threshold",
+           "learned_start_min_weight")
 """The validation sweeps of the learned estimator's test-time knobs."""
 
 
@@ -65,7 +66,7 @@ def test_learned_knobs_are_the_validation_choices(name: str) -> None:
     record = _record(name)
     cfg = OmegaConf.load(CONF / "estimator" / "learned.yaml")
     assert record["estimator"] == "learned" and record["split"] == "val"
-    assert record["preset"] == "synthetic_hard" and record["num_pairs"] == 200
+    assert record["preset"] == "synthetic_hard" and record["num_pairs"] >= 200
     assert record["command"].startswith("python scripts/sweep_threshold.py --estimator learned")
     swept = {key for row in record["rows"] for key in row["settings"]}
     assert set(record["chosen"]) == swept
