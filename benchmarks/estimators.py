@@ -3,7 +3,7 @@
 
 Rows: the learned head with its test-time defaults (conf/estimator/learned.yaml) run on
 batches and one pair at a time, the learned head with other test-time settings
-(``--variant``, batched; by default its own guided start, as before the PoseLib start), and
+(``--variant``, batched; by default the speed preset of conf/protocol/learned_fast.json), and
 the classic estimators (``--estimators``, built from their conf/estimator configs, one pair
 at a time). Every row is built from its config, as eval.py builds it. The pairs are the
 first ``--num-pairs`` of ``--benchmark`` (the pairs ``final_eval`` and ``eval.py`` use). All
@@ -45,9 +45,10 @@ from twoview.runner import build_estimator, estimator_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf" / "estimator"
-VARIANT = "start=head,polish_from=final"
-"""The learned head's own guided start, polished from its F_M (the settings before the
-PoseLib start)."""
+VARIANT_ROW = "learned variant (batched)"
+FAST_RECORD = ROOT / "conf" / "protocol" / "learned_fast.json"
+"""The speed preset: the fastest validation setting at least as accurate as the defaults
+before ``start_min_weight``; its ``chosen`` knobs are the default ``--variant``."""
 
 
 def configured_knobs() -> dict[str, Any]:
@@ -55,6 +56,13 @@ def configured_knobs() -> dict[str, Any]:
     cfg = OmegaConf.load(CONF / "learned.yaml")
     return {k: cfg[k] for k in cfg if k not in ("_target_", "name", "ckpt")
             and cfg.get(k) is not None}
+
+
+def fast_preset() -> str:
+    """The speed preset's knobs that differ from learned.yaml, as 'a=1,b=2'."""
+    chosen = json.loads(FAST_RECORD.read_text())["chosen"]
+    knobs = configured_knobs()
+    return ",".join(f"{k}={v}" for k, v in chosen.items() if knobs.get(k) != v)
 
 
 def parse_knobs(text: str) -> dict[str, Any]:
@@ -119,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--estimators", default="magsac_px,poselib,ransac",
                     help="comma-separated classic estimators (their conf/estimator configs)")
-    ap.add_argument("--variant", default=VARIANT,
+    ap.add_argument("--variant", default=fast_preset(),
                     help="learned knobs of the 'learned variant' row ('' drops the row)")
     ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/estimators.json"))
@@ -137,8 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                  ("learned (1 at a time)", learned(args, knobs), 1)]
         if args.variant:
             variant = {**knobs, **parse_knobs(args.variant)}
-            rows.append((f"learned {args.variant} (batched)", learned(args, variant),
-                         args.batch_size))
+            rows.append((VARIANT_ROW, learned(args, variant), args.batch_size))
     else:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
@@ -151,10 +158,11 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(results, markdown=True))
     ms = {r.estimator: r.ms_per_pair for r in results}
     ratios = {}
-    if "learned (batched)" in ms:
+    for row in ("learned (batched)", VARIANT_ROW):
         for ref in ("magsac_px", "poselib"):
-            if ref in ms:
-                ratios[f"learned (batched) / {ref}"] = ms["learned (batched)"] / ms[ref]
+            if row in ms and ref in ms:
+                ratios[f"{row} / {ref}"] = ms[row] / ms[ref]
+    if "learned (batched)" in ms:
         gap = max_error_gap(results[0], results[1])
         print(f"\nbatched vs one at a time: max |pose error difference| {gap:.2e} deg")
     for key, value in ratios.items():

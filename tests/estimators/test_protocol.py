@@ -58,7 +58,8 @@ LEARNED = ("learned_start", "learned_eval_iterations", "learned_start_threshold"
 
 
 def test_every_committed_sweep_belongs_to_a_swept_config() -> None:
-    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == set(SWEPT) | set(LEARNED)
+    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == (set(SWEPT) | set(LEARNED)
+                                                                     | {"learned_fast"})
 
 
 @pytest.mark.parametrize("name", LEARNED)
@@ -90,3 +91,15 @@ def test_settings_name_a_missing_attribute() -> None:
     est.reported = ("head.eval_iterations",)
     with pytest.raises(AttributeError, match="'lsq' reports 'head.eval_iterations'"):
         est.settings()
+
+
+def test_the_speed_preset_is_at_least_as_accurate_as_its_reference() -> None:
+    """conf/protocol/learned_fast.json (benchmarks/estimators.py's default variant row)."""
+    record = _record("learned_fast")
+    assert record["split"] == "val" and record["reference"] is not None
+    rows = {json.dumps(r["settings"], sort_keys=True): r for r in record["rows"]}
+    chosen = rows[json.dumps(record["chosen"], sort_keys=True)]
+    reference = rows[json.dumps(record["reference"], sort_keys=True)]
+    assert chosen["auc@5"] >= reference["auc@5"]
+    assert chosen["ms_per_pair"] == min(r["ms_per_pair"] for r in record["rows"]
+                                        if r["auc@5"] >= reference["auc@5"])
