@@ -3,7 +3,8 @@
 
 Rows: the learned head with its test-time defaults (conf/estimator/learned.yaml) run on
 batches and one pair at a time, the learned head with other test-time settings
-(``--variant``, batched; by default the speed preset of conf/protocol/learned_fast.json), and
+(``--variant``, repeatable, batched; by default the speed preset of
+conf/protocol/learned_fast.json), and
 the classic estimators (``--estimators``, built from their conf/estimator configs, one pair
 at a time). Every row is built from its config, as eval.py builds it. The pairs are the
 first ``--num-pairs`` of ``--benchmark`` (the pairs ``final_eval`` and ``eval.py`` use). All
@@ -45,7 +46,6 @@ from twoview.runner import build_estimator, estimator_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf" / "estimator"
-VARIANT_ROW = "learned variant (batched)"
 FAST_RECORD = ROOT / "conf" / "protocol" / "learned_fast.json"
 """The speed preset: the fastest validation setting at least as accurate as the defaults
 before ``start_min_weight``; its ``chosen`` knobs are the default ``--variant``."""
@@ -63,6 +63,11 @@ def fast_preset() -> str:
     chosen = json.loads(FAST_RECORD.read_text())["chosen"]
     knobs = configured_knobs()
     return ",".join(f"{k}={v}" for k, v in chosen.items() if knobs.get(k) != v)
+
+
+def variant_row(knobs: str) -> str:
+    """The table name of a variant row."""
+    return f"learned {knobs} (batched)"
 
 
 def parse_knobs(text: str) -> dict[str, Any]:
@@ -127,12 +132,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--estimators", default="magsac_px,poselib,ransac",
                     help="comma-separated classic estimators (their conf/estimator configs)")
-    ap.add_argument("--variant", default=fast_preset(),
-                    help="learned knobs of the 'learned variant' row ('' drops the row)")
+    ap.add_argument("--variant", action="append", default=None,
+                    help="learned knobs 'a=1,b=2' of an extra learned row (repeatable; default: "
+                         "the speed preset; '' alone: no extra row)")
     ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/estimators.json"))
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     device = resolve_device(args.device, "estimators.py")
+    variants = [v for v in (args.variant if args.variant is not None else [fast_preset()]) if v]
     torch.set_num_threads(1)
     n = 8 if args.quick else args.num_pairs
     dataset = SyntheticTwoView(args.benchmark, seed=0)
@@ -143,9 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.ckpt is not None or args.quick:
         rows += [("learned (batched)", learned(args, knobs), args.batch_size),
                  ("learned (1 at a time)", learned(args, knobs), 1)]
-        if args.variant:
-            variant = {**knobs, **parse_knobs(args.variant)}
-            rows.append((VARIANT_ROW, learned(args, variant), args.batch_size))
+        for text in variants:
+            rows.append((variant_row(text), learned(args, {**knobs, **parse_knobs(text)}),
+                         args.batch_size))
     else:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
@@ -153,12 +160,12 @@ def main(argv: list[str] | None = None) -> int:
     results = run_rows(rows, pairs, args.batch_size, args.benchmark)
 
     print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "
-          f"(learned knobs {knobs or 'of the checkpoint'}, variant: {args.variant or '-'}; "
+          f"(learned knobs {knobs or 'of the checkpoint'}, variants: {variants or '-'}; "
           f"device {device})\n")
     print(format_table(results, markdown=True))
     ms = {r.estimator: r.ms_per_pair for r in results}
     ratios = {}
-    for row in ("learned (batched)", VARIANT_ROW):
+    for row in ("learned (batched)", *map(variant_row, variants)):
         for ref in ("magsac_px", "poselib"):
             if row in ms and ref in ms:
                 ratios[f"{row} / {ref}"] = ms[row] / ms[ref]
@@ -168,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in ratios.items():
         print(f"ms/pair {key}: {value:.3f}")
     record = {"benchmark": args.benchmark, "num_pairs": len(pairs), "device": args.device,
-              "batch_size": args.batch_size, "learned_knobs": knobs, "variant": args.variant,
+              "batch_size": args.batch_size, "learned_knobs": knobs, "variants": variants,
               "ckpt": args.ckpt, "command": " ".join(["python", "benchmarks/estimators.py",
                                                       *(sys.argv[1:] if argv is None else argv)]),
               "rows": [{**r.to_json_dict(), "ms_per_pair": r.ms_per_pair,

@@ -69,7 +69,38 @@ def test_poselib_start_beats_an_untrained_heads_own_start(batch: dict) -> None:
 
 @pytest.mark.parametrize("kwargs", [dict(start="ransac"), dict(polish_from="first"),
                                     dict(start="poselib", start_threshold_px=0.0),
-                                    dict(start="poselib", start_max_iterations=0)])
+                                    dict(start="poselib", start_max_iterations=0),
+                                    dict(start="poselib", start_min_weight=1.0)])
 def test_bad_start_settings(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         build("learned", head=_head(), **kwargs)
+
+
+def test_start_min_weight_reaches_the_start_and_the_settings(batch: dict) -> None:
+    """A min_weight that no gamma_0 passes leaves the 32 best candidates: the start still
+    finds the pose, and the setting is reported."""
+    est = build("learned", head=_head(), start="poselib", polish_from="start",
+                start_min_weight=0.999)
+    assert est.start_module.min_weight == 0.999
+    assert est.settings()["start_min_weight"] == 0.999
+    assert (_errors(est.estimate_batch(batch), batch) < 5.0).all()
+
+
+def test_polish_from_start_skips_the_unread_last_solve(batch: dict) -> None:
+    """polish_from="start" reads F_0 and gamma_M only, so the head runs without its last
+    IHLS solve and the poses equal those of the full unroll."""
+    head = _head()
+    calls = []
+    solver_forward = head.solver.forward
+    head.solver.forward = lambda *a, **k: calls.append(1) or solver_forward(*a, **k)
+    est = build("learned", head=head, start="poselib", polish_from="start", eval_iterations=2)
+    fast = est.estimate_batch(batch)
+    assert len(calls) == 1  # one chunk, M = 2 steps, the last one not solved
+    head.solver.forward = solver_forward
+    with torch.no_grad():
+        full = head.eval()(batch["x0"].double(), batch["x1"].double(), batch["tau"].float(),
+                           batch["mask"], batch["K0"].double(), batch["K1"].double(),
+                           start=est.start_module)
+    for i, res in enumerate(fast):
+        np.testing.assert_allclose(res.inliers, full["weights"][-1][i][batch["mask"][i]].numpy(),
+                                   atol=1e-6)
