@@ -4,8 +4,9 @@ name: learned
 ckpt: ${ckpt}
 # Test-time knobs (no retraining); null = the checkpoint's own setting. Each was chosen on
 # the validation stream, never on a benchmark, with the default job's checkpoint as CKPT
-# (records in conf/protocol/learned_*.json; rule: highest AUC@5, and for eval_iterations the
-# fastest within 0.25 AUC@5 of the best):
+# (records in conf/protocol/learned_*.json; rule: highest AUC@5, and for the last two the
+# fastest within 0.25 AUC@5 of the best; the last one, on 500 pairs with the checkpoint of
+# aecd7c8, also re-chose start_max_iterations, eval_iterations and polish_iterations):
 #   python scripts/sweep_threshold.py --estimator learned --ckpt CKPT --batch-size 32 \
 #     --split val --preset synthetic_hard --num-pairs 200 \
 #     --grid "start=poselib;polish_from=final,start;start_max_iterations=100,300,1000,10000"
