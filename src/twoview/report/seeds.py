@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from twoview.report.records import ABLATION_VARS, CATEGORIES, Record, format_value
+from twoview.report.tables import markdown_block
 
 __all__ = ["SeedRow", "aggregate_seeds", "format_seeds", "mean_std", "run_seed"]
 
@@ -129,12 +130,6 @@ def format_seeds(rows_by: dict[str, list[SeedRow]]) -> str:
     lines = ["# Results over seeds", "",
              "AUC in %, mean ± sample standard deviation over the training seeds.", ""]
     for bench, rows in rows_by.items():
-        lines += [f"## {bench}", "", "| " + " | ".join(header) + " |",
-                  "| --- | --- | --- | " + " | ".join(["---:"] * (len(header) - 3)) + " |"]
-        previous = None
-        for row in rows:
-            cat = row.category if row.category != previous else ""
-            previous = row.category
-            lines.append("| " + " | ".join([cat, row.label, *row.cells()]) + " |")
-        lines.append("")
+        lines += markdown_block(bench, header, [(r.category, r.label, r.cells()) for r in rows],
+                                text_columns=3)  # Category, Method, seeds
     return "\n".join(lines)

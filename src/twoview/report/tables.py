@@ -24,6 +24,22 @@ def _legend(rows_by: dict[str, list[Record]]) -> str:
     return ", ".join(f"{ABLATION_VARS[k]} = {k}" for k in ABLATION_VARS if k in used)
 
 
+def markdown_block(bench: str, header: list[str], rows: list[tuple[str, str, list[str]]],
+                   text_columns: int = 2) -> list[str]:
+    """One benchmark's Markdown table: ``rows`` of (category, label, cells), the category
+    written only where it changes, the columns after the first ``text_columns``
+    right-aligned."""
+    lines = [f"## {bench}", "", "| " + " | ".join(header) + " |",
+             "| " + " | ".join(["---"] * text_columns + ["---:"] * (len(header) - text_columns))
+             + " |"]
+    previous = None
+    for category, label, cells in rows:
+        lines.append("| " + " | ".join([category if category != previous else "", label,
+                                        *cells]) + " |")
+        previous = category
+    return [*lines, ""]
+
+
 def format_markdown(rows_by: dict[str, list[Record]]) -> str:
     """The Markdown tables, one block per benchmark (AUC in %)."""
     header = ["Category", "Method", "AUC@5", "AUC@10", "AUC@20", "pairs", "failures",
@@ -33,14 +49,7 @@ def format_markdown(rows_by: dict[str, list[Record]]) -> str:
     if legend:
         lines += [f"Ablation variables: {legend}.", ""]
     for bench, rows in rows_by.items():
-        lines += [f"## {bench}", "", "| " + " | ".join(header) + " |",
-                  "| --- | --- | " + " | ".join(["---:"] * (len(header) - 2)) + " |"]
-        previous = None
-        for rec in rows:
-            cat = rec.category if rec.category != previous else ""
-            previous = rec.category
-            lines.append("| " + " | ".join([cat, rec.label, *_cells(rec)]) + " |")
-        lines.append("")
+        lines += markdown_block(bench, header, [(r.category, r.label, _cells(r)) for r in rows])
     return "\n".join(lines)
 
 
