@@ -217,24 +217,28 @@ class _Block(nn.Module):
         y = F.leaky_relu(self.bn(y), self.negative_slope)
         return x + y if self.residual else y
 
-    def inference(self, x: Tensor) -> Tensor:
-        """The eval-mode block on the (n, C) rows of one pair, without autograd.
-
-        Context norm and the frozen BatchNorm are both per-channel affine maps here, so they
-        fold into one scale and shift: a single pass instead of the several of the packed
-        training path (the statistics and the result are the same up to rounding).
-        """
-        y = F.linear(x, self.conv.weight[..., 0])
-        y = y.sub_(y.mean(0))  # torch.var_mean is several times slower on CPU
-        var = y.square().mean(0)
+    def frozen_affine(self) -> tuple[Tensor, Tensor]:
+        """The eval-mode BatchNorm as a per-channel (C,) scale and shift."""
         norm = self.bn.norm
-        bn_scale = torch.rsqrt(norm.running_var + norm.eps)
-        scale = torch.rsqrt(var + self.cn.eps) * bn_scale
-        shift = -norm.running_mean * bn_scale
+        scale = torch.rsqrt(norm.running_var + norm.eps)
+        shift = -norm.running_mean * scale
         if norm.affine:
             scale = scale * norm.weight
             shift = shift * norm.weight + norm.bias
-        y = F.leaky_relu_(y.mul_(scale).add_(shift), self.negative_slope)
+        return scale, shift
+
+    def inference(self, x: Tensor, bn_scale: Tensor, bn_shift: Tensor) -> Tensor:
+        """The eval-mode block on the (n, C) rows of one pair, without autograd.
+
+        Context norm and the frozen BatchNorm (``bn_scale``, ``bn_shift`` from
+        :meth:`frozen_affine`) are both per-channel affine maps here, so they fold into one
+        scale and shift: a single pass instead of the several of the packed training path
+        (the statistics and the result are the same up to rounding).
+        """
+        y = F.linear(x, self.conv.weight[..., 0])
+        y = y.sub_(y.mean(0))  # torch.var_mean is several times slower on CPU
+        scale = torch.rsqrt(y.square().mean(0) + self.cn.eps) * bn_scale
+        y = F.leaky_relu_(y.mul_(scale).add_(bn_shift), self.negative_slope)
         return y.add_(x) if self.residual else y
 
 
@@ -316,6 +320,7 @@ class WeightNet(nn.Module):
         rounding; each pair's rows are dense, so a pair's result is independent of its
         batch)."""
         valid = mask != 0
+        folds = [block.frozen_affine() for block in self.blocks]
         out = torch.zeros(mask.shape, dtype=self.out.weight.dtype, device=features.device)
         full = valid.all(1).tolist()
         for i in range(mask.shape[0]):
@@ -324,8 +329,8 @@ class WeightNet(nn.Module):
             if x.shape[0] == 0:
                 continue
             x = x.to(self.out.weight.dtype)
-            for block in self.blocks:
-                x = block.inference(x)
+            for block, (bn_scale, bn_shift) in zip(self.blocks, folds, strict=True):
+                x = block.inference(x, bn_scale, bn_shift)
             logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]
             if idx is None:
                 out[i] = logits
