@@ -31,3 +31,6 @@ score_points: null
 # checkpoint's module setting (10 steps, 1 px); estimator.polish_iterations=0 turns it off
 polish_iterations: 10
 polish_kernel_px: null
+# after the polish, this many times: g_ref re-weights the matches from the polished pose's
+# residuals and the polish runs again with those weights (0: off)
+reweight_passes: 0

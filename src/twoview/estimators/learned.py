@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
 from twoview.estimators.checkpoints import head_from_checkpoint
-from twoview.geometry import essential_from_fundamental, weighted_pose_from_essential
+from twoview.geometry import essential_from_fundamental, skew, weighted_pose_from_essential
 from twoview.geometry.refine import cheirality_voters
 from twoview.models import GeometryHead, PoseLibStart
 
@@ -70,6 +70,10 @@ class LearnedEstimator(Estimator):
         polish_from: "final" polishes the pose of the head's F_M; "start" polishes the
             pose of its F_0 (with a calibrated start, its 5-point pose), still weighted by
             the final gamma_M, so the refinement steps only re-weight the matches.
+        reweight_passes: after the polish, this many times: g_ref re-weights the matches
+            from the residuals of the polished pose (one refinement step with that pose's F
+            as the start, gamma_0 as its prior), and the polish runs again from that pose
+            with the new weights (0: off).
 
     A batch is run in chunks of at most ``chunk_pairs`` pairs of similar match counts, each
     cut to its longest pair's valid matches (valid matches moved first, in order), so little
@@ -79,7 +83,8 @@ class LearnedEstimator(Estimator):
     """
 
     name = "learned"
-    reported = ("start", "polish_from", "polish_iterations", "polish_kernel_px")
+    reported = ("start", "polish_from", "polish_iterations", "polish_kernel_px",
+                "reweight_passes")
     chunk_pairs = 4
     min_matches = 8
 
@@ -90,7 +95,7 @@ class LearnedEstimator(Estimator):
         num_hypotheses: int | None = None, score_points: int | None = None,
         start: str = "head", start_threshold_px: float = 2.0,
         start_max_iterations: int = 1000, polish_from: str = "final",
-        start_min_weight: float = 0.0,
+        start_min_weight: float = 0.0, reweight_passes: int = 0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
@@ -120,6 +125,11 @@ class LearnedEstimator(Estimator):
         if polish_from not in POLISH_FROM:
             raise ValueError(f"learned: polish_from must be one of {', '.join(POLISH_FROM)}; "
                              f"got {polish_from!r}")
+        if int(reweight_passes) < 0:
+            raise ValueError(f"learned: reweight_passes must be >= 0; got {reweight_passes}")
+        if int(reweight_passes) and not isinstance(head, GeometryHead):
+            raise ValueError("learned: reweight_passes needs a GeometryHead (its g_ref)")
+        self.reweight_passes = int(reweight_passes)
         self.polish_iterations = int(polish_iterations)
         self.polish_kernel_px = None if polish_kernel_px is None else float(polish_kernel_px)
         self.start = start
@@ -142,7 +152,7 @@ class LearnedEstimator(Estimator):
         num_hypotheses: int | None = None, score_points: int | None = None,
         start: str = "head", start_threshold_px: float = 2.0,
         start_max_iterations: int = 1000, polish_from: str = "final",
-        start_min_weight: float = 0.0,
+        start_min_weight: float = 0.0, reweight_passes: int = 0,
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
@@ -154,8 +164,8 @@ class LearnedEstimator(Estimator):
                 (0.5 when absent).
             eval_iterations, num_hypotheses, score_points: see the class docstring (None:
                 the checkpoint's head settings).
-            start, start_threshold_px, start_max_iterations, start_min_weight, polish_from:
-                see the class docstring.
+            start, start_threshold_px, start_max_iterations, start_min_weight, polish_from,
+            reweight_passes: see the class docstring.
             polish_iterations, polish_kernel_px: None uses the module's hyperparameters
                 (10 and 1.0 when absent), so eval polishes as validation did.
 
@@ -180,7 +190,7 @@ class LearnedEstimator(Estimator):
                   score_points=score_points, start=start,
                   start_threshold_px=start_threshold_px,
                   start_max_iterations=start_max_iterations, polish_from=polish_from,
-                  start_min_weight=start_min_weight)
+                  start_min_weight=start_min_weight, reweight_passes=reweight_passes)
         est.checkpoint = str(path)
         return est
 
@@ -245,19 +255,13 @@ class LearnedEstimator(Estimator):
         x0, x1 = x0.to(dev, f64), x1.to(dev, f64)
         K0, K1 = K0.to(dev, f64), K1.to(dev, f64)
         tau, mask = tau.to(dev, torch.float32), mask.to(dev).bool()
-        was_training = self.head.training
-        self.head.eval()
-        try:
-            with torch.no_grad():
-                # heads without a start of their own (DFE, ∇-RANSAC) take no start
-                extra: dict[str, Any] = {}
-                if self.start_module is not None:
-                    extra["start"] = self.start_module
-                if self.polish_from == "start" and isinstance(self.head, GeometryHead):
-                    extra["solve_last"] = False  # F_M is never read: only gamma_M is
-                out = self.head(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, **extra)
-        finally:
-            self.head.train(was_training)
+        # heads without a start of their own (DFE, ∇-RANSAC) take no start
+        extra: dict[str, Any] = {}
+        if self.start_module is not None:
+            extra["start"] = self.start_module
+        if self.polish_from == "start" and isinstance(self.head, GeometryHead):
+            extra["solve_last"] = False  # F_M is never read: only gamma_M is
+        out = self._forward(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, **extra)
         pick = 0 if self.polish_from == "start" else -1
         F = out["F"][pick].to(f64)
         w = out["weights"][-1].to(f64)
@@ -272,6 +276,8 @@ class LearnedEstimator(Estimator):
         R, t = weighted_pose_from_essential(
             E, x0, x1, K0, K1, w, mask, vote_threshold=self.inlier_threshold,
             polish_iterations=self.polish_iterations, polish_kernel_px=self.polish_kernel_px)
+        for _ in range(self.reweight_passes):
+            R, t, w = self._reweight(x0, x1, tau, mask, K0, K1, tau_schema, R, t)
         vote = cheirality_voters(w, mask, self.inlier_threshold)
         converged = out.get("converged")
         results = []
@@ -291,6 +297,32 @@ class LearnedEstimator(Estimator):
                 success=True, info=info,
             ))
         return results
+
+    def _forward(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        """The head's forward in eval mode without autograd (its train flag is restored)."""
+        was_training = self.head.training
+        self.head.eval()
+        try:
+            with torch.no_grad():
+                return self.head(*args, **kwargs)
+        finally:
+            self.head.train(was_training)
+
+    def _reweight(
+        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor,
+        tau_schema: Any, R: Tensor, t: Tensor,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """One re-weighting pass from the pose (R (B, 3, 3), t (B, 3)): its weights (B, N)
+        from g_ref, then the polish from that pose with them."""
+        E = skew(t) @ R
+        F = torch.linalg.inv(K1).mT @ E @ torch.linalg.inv(K0)
+        out = self._forward(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, start=F,
+                            steps=1, solve_last=False)
+        w = out["weights"][-1].to(x0.dtype)
+        R, t = weighted_pose_from_essential(
+            E, x0, x1, K0, K1, w, mask, vote_threshold=self.inlier_threshold,
+            polish_iterations=self.polish_iterations, polish_kernel_px=self.polish_kernel_px)
+        return R, t, w
 
     def _estimate(
         self, x0: np.ndarray, x1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
@@ -350,7 +382,7 @@ def build_learned(
     polish_iterations: int | None = None, polish_kernel_px: float | None = None,
     num_hypotheses: int | None = None, score_points: int | None = None,
     start: str = "head", start_threshold_px: float = 2.0, start_max_iterations: int = 1000,
-    polish_from: str = "final", start_min_weight: float = 0.0,
+    polish_from: str = "final", start_min_weight: float = 0.0, reweight_passes: int = 0,
 ) -> LearnedEstimator:
     """Registry factory: ``build("learned", ckpt=PATH)`` or ``build("learned", head=module)``.
 
@@ -361,23 +393,16 @@ def build_learned(
     """
     if (ckpt is None) == (head is None):
         raise ValueError("build('learned', ...): pass exactly one of ckpt=PATH or head=module")
+    knobs = dict(device=device, mode=mode, eval_iterations=eval_iterations,
+                 num_hypotheses=num_hypotheses, score_points=score_points, start=start,
+                 start_threshold_px=start_threshold_px, start_max_iterations=start_max_iterations,
+                 polish_from=polish_from, start_min_weight=start_min_weight,
+                 reweight_passes=reweight_passes)
     if ckpt is not None:
-        return LearnedEstimator.from_checkpoint(ckpt, device=device, mode=mode,
-                                                inlier_threshold=inlier_threshold,
-                                                eval_iterations=eval_iterations,
-                                                polish_iterations=polish_iterations,
-                                                polish_kernel_px=polish_kernel_px,
-                                                num_hypotheses=num_hypotheses,
-                                                score_points=score_points, start=start,
-                                                start_threshold_px=start_threshold_px,
-                                                start_max_iterations=start_max_iterations,
-                                                polish_from=polish_from,
-                                                start_min_weight=start_min_weight)
-    thr = 0.5 if inlier_threshold is None else inlier_threshold
+        return LearnedEstimator.from_checkpoint(
+            ckpt, inlier_threshold=inlier_threshold, polish_iterations=polish_iterations,
+            polish_kernel_px=polish_kernel_px, **knobs)
     return LearnedEstimator(
-        head, device=device, mode=mode, inlier_threshold=thr, eval_iterations=eval_iterations,
+        head, inlier_threshold=0.5 if inlier_threshold is None else inlier_threshold,
         polish_iterations=10 if polish_iterations is None else polish_iterations,
-        polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px,
-        num_hypotheses=num_hypotheses, score_points=score_points, start=start,
-        start_threshold_px=start_threshold_px, start_max_iterations=start_max_iterations,
-        polish_from=polish_from, start_min_weight=start_min_weight)
+        polish_kernel_px=1.0 if polish_kernel_px is None else polish_kernel_px, **knobs)

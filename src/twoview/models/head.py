@@ -250,8 +250,9 @@ class GeometryHead(nn.Module):
         K1: Tensor | None = None,
         *,
         tau_schema: Any = None,
-        start: nn.Module | None = None,
+        start: nn.Module | Tensor | None = None,
         solve_last: bool = True,
+        steps: int | None = None,
     ) -> dict[str, Any]:
         """Estimate the two-view geometry of a padded batch of matches.
 
@@ -265,13 +266,15 @@ class GeometryHead(nn.Module):
             tau_schema: the channel names of ``tau`` (one tuple, or a list with one per
                 pair); None: not stated, not checked.
             start: a start module that replaces the head's own ``init`` for this call (same
-                call contract, e.g. :class:`twoview.models.PoseLibStart` at test time);
-                None: the head's ``init``.
+                call contract, e.g. :class:`twoview.models.PoseLibStart` at test time), or
+                a given (B, 3, 3) F_0 in pixels (e.g. a polished pose's, to re-weight the
+                matches from its residuals); None: the head's ``init``.
             solve_last: False skips the last IHLS solve: step M then only computes
                 gamma_M, so ``"F"`` (and ``"E"``) hold F_0 .. F_{M-1} (M entries; F_0 alone
                 when M = 0) and the per-solve outputs have M - 1 columns. For callers that
                 need the final weights but not F_M (the learned estimator's
                 ``polish_from="start"``).
+            steps: the refinement steps M of this call (>= 0); None: :attr:`num_steps`.
 
         Returns:
             dict with
@@ -305,13 +308,21 @@ class GeometryHead(nn.Module):
 
         gamma = self.g_init(base, m).to(f64) * w
         init = self.init if start is None else start
-        if init is None:
+        if isinstance(init, Tensor):
+            if init.shape != (x0.shape[0], 3, 3):
+                raise ValueError(f"start: a given F_0 must be (B, 3, 3) = ({x0.shape[0]}, 3, 3);"
+                                 f" got {tuple(init.shape)}")
+            Fc = _unit_frobenius(torch.linalg.inv(T1).mT @ init.to(f64) @ torch.linalg.inv(T0))
+        elif init is None:
             Fc = weighted_eight_point(c0, c1, gamma)
         else:
             Fc, _ = init(c0, c1, T0, T1, x0d, x1d, gamma, m, K0=K0, K1=K1)
         frames, weights = [Fc], [gamma]
         its, kkts, degs, convs = [], [], [], []
-        steps = self.num_steps
+        if steps is None:
+            steps = self.num_steps
+        elif int(steps) < 0:
+            raise ValueError(f"steps: must be >= 0 or None, got {steps}")
         for step in range(steps):
             F_prev = self._to_pixels(Fc, T0, T1)
             r = symmetric_epipolar_distance(x0d, x1d, F_prev)
