@@ -48,7 +48,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf" / "estimator"
 FAST_RECORD = ROOT / "conf" / "protocol" / "learned_fast.json"
 """The speed preset: the fastest validation setting at least as accurate as the defaults
-before ``start_min_weight``; its ``chosen`` knobs are the default ``--variant``."""
+before ``start_min_weight``; its ``chosen`` knobs, and the ``fixed`` ones of knobs added after
+that sweep, are the default ``--variant``."""
 
 
 def configured_knobs() -> dict[str, Any]:
@@ -60,7 +61,8 @@ def configured_knobs() -> dict[str, Any]:
 
 def fast_preset() -> str:
     """The speed preset's knobs that differ from learned.yaml, as 'a=1,b=2'."""
-    chosen = json.loads(FAST_RECORD.read_text())["chosen"]
+    record = json.loads(FAST_RECORD.read_text())
+    chosen = {**record["chosen"], **record.get("fixed", {})}
     knobs = configured_knobs()
     return ",".join(f"{k}={v}" for k, v in chosen.items() if knobs.get(k) != v)
 

@@ -37,7 +37,8 @@ def test_estimators_benchmark_quick(tmp_path):
     assert "## Estimators on the first 8 pairs of synthetic_hard" in proc.stdout
     report = json.loads(out.read_text())
     names = [row["estimator"] for row in report["rows"]]
-    fast = json.loads((ROOT / "conf" / "protocol" / "learned_fast.json").read_text())["chosen"]
+    record = json.loads((ROOT / "conf" / "protocol" / "learned_fast.json").read_text())
+    fast = {**record["chosen"], **record["fixed"]}
     assert len(report["variants"]) == 1
     fast_row = f"learned {report['variants'][0]} (batched)"
     assert names == ["learned (batched)", "learned (1 at a time)", fast_row, "magsac_px",

@@ -104,3 +104,39 @@ def test_polish_from_start_skips_the_unread_last_solve(batch: dict) -> None:
     for i, res in enumerate(fast):
         np.testing.assert_allclose(res.inliers, full["weights"][-1][i][batch["mask"][i]].numpy(),
                                    atol=1e-6)
+
+
+def test_reweight_pass_polishes_again_with_g_refs_weights_of_the_polished_pose(batch):
+    """One pass: g_ref's weights from the residuals of the polished pose (no IHLS solve),
+    then the polish from that pose with them; the result's inliers are those weights."""
+    from twoview.geometry import skew, weighted_pose_from_essential
+
+    kw = dict(start="poselib", polish_from="start", eval_iterations=1)
+    once = build("learned", head=_head(), **kw).estimate_batch(batch)
+    head = _head()
+    calls = []
+    solver_forward = head.solver.forward
+    head.solver.forward = lambda *a, **k: calls.append(1) or solver_forward(*a, **k)
+    est = build("learned", head=head, reweight_passes=1, **kw)
+    assert est.settings()["reweight_passes"] == 1
+    twice = est.estimate_batch(batch)
+    assert calls == []  # M = 1 with polish_from="start" and the pass: no solve at all
+    f64 = torch.float64
+    x0, x1 = batch["x0"].to(f64), batch["x1"].to(f64)
+    K0, K1, mask = batch["K0"].to(f64), batch["K1"].to(f64), batch["mask"].bool()
+    R = torch.as_tensor(np.stack([r.R for r in once]))
+    t = torch.as_tensor(np.stack([r.t for r in once]))
+    E = skew(t) @ R
+    F = torch.linalg.inv(K1).mT @ E @ torch.linalg.inv(K0)
+    with torch.no_grad():
+        w = head.eval()(x0, x1, batch["tau"].float(), mask, K0, K1, start=F,
+                        steps=1)["weights"][-1].to(f64)
+    R2, t2 = weighted_pose_from_essential(E, x0, x1, K0, K1, w, mask, vote_threshold=0.5,
+                                          polish_iterations=10, polish_kernel_px=1.0)
+    for i, res in enumerate(twice):
+        np.testing.assert_allclose(res.R, R2[i].numpy(), atol=1e-9)
+        np.testing.assert_allclose(res.t, t2[i].numpy(), atol=1e-9)
+        np.testing.assert_allclose(res.inliers, w[i][mask[i]].numpy(), atol=1e-12)
+    assert not np.allclose(np.stack([r.R for r in twice]), R.numpy(), atol=1e-9)
+    with pytest.raises(ValueError, match="reweight_passes"):
+        build("learned", head=_head(), reweight_passes=-1)

@@ -53,7 +53,7 @@ def test_sweep_is_on_validation_and_its_command_is_in_the_config(name: str) -> N
 
 
 LEARNED = ("learned_start", "learned_eval_iterations", "learned_start_threshold",
-           "learned_start_min_weight")
+           "learned_start_min_weight", "learned_reweight_passes")
 """The validation sweeps of the learned estimator's test-time knobs."""
 
 

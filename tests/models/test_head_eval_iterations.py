@@ -95,3 +95,25 @@ def test_solve_last_false_skips_only_the_last_solve(batch):
         torch.testing.assert_close(short["F"][m], full["F"][m])
     for m in range(4):
         torch.testing.assert_close(short["weights"][m], full["weights"][m])
+
+
+def test_a_given_start_f_is_the_heads_f0_and_steps_overrides_m(batch):
+    """start=(B, 3, 3) pixel F: F_0 is that F, g_ref sees its residuals; steps=k runs k steps."""
+    torch.set_num_threads(1)
+    head = _head(eval_iterations=3).eval()
+    with torch.no_grad():
+        full = _run(head, batch)
+        F0 = full["F"][0].double()
+        given = head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], batch["K0"],
+                     batch["K1"], start=F0 * 7.0, steps=1)
+    assert len(given["F"]) == 2 and given["iterations"].shape == (2, 1)
+    torch.testing.assert_close(given["F"][0].double(), F0, atol=1e-10, rtol=0)
+    torch.testing.assert_close(given["weights"][1], full["weights"][1], atol=1e-6, rtol=0)
+    with torch.no_grad():
+        zero = head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], batch["K0"],
+                    batch["K1"], start=F0, steps=0)
+    assert len(zero["F"]) == 1 and len(zero["weights"]) == 1
+    with pytest.raises(ValueError, match=r"start: a given F_0 must be \(B, 3, 3\)"):
+        head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], start=F0[:1])
+    with pytest.raises(ValueError, match="steps"):
+        head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], start=F0, steps=-1)
