@@ -26,7 +26,7 @@ def _quick(script: str, out: Path) -> subprocess.CompletedProcess:
 
 
 def test_every_benchmark_script_has_a_smoke_test():
-    assert SCRIPTS == ["estimators.py", "ihls.py", "train_step.py"], \
+    assert SCRIPTS == ["estimators.py", "ihls.py", "inlier_oracle.py", "train_step.py"], \
         f"add a --quick test for {SCRIPTS}"
 
 
@@ -87,3 +87,38 @@ def test_device_cuda_without_cuda_is_one_line(script: str, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "CUDA is not available" in lines[0], proc.stderr[-2000:]
     assert not (tmp_path / "x.json").exists()
+
+
+def test_inlier_oracle_quick(tmp_path):
+    """Both runs on the same pairs, each row's gain is the difference of its two AUC@5."""
+    out = tmp_path / "oracle.json"
+    proc = _quick("inlier_oracle.py", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "## true inliers only: the first 8 pairs of synthetic_hard" in proc.stdout
+    report = json.loads(out.read_text())
+    assert set(report["auc5_gain"]) == {"magsac_px", "poselib"}
+    for label in ("all matches", "true inliers only"):
+        assert [r["estimator"] for r in report["rows"][label]] == ["magsac_px", "poselib"]
+        assert all(r["n_pairs"] == 8 for r in report["rows"][label])
+    for i, name in enumerate(("magsac_px", "poselib")):
+        auc = [report["rows"][label][i]["auc@5"] for label in ("all matches", "true inliers only")]
+        assert report["auc5_gain"][name] == pytest.approx(100 * (auc[1] - auc[0]))
+        assert auc[0] != auc[1]  # the oracle run did see other matches
+
+
+def test_inlier_oracle_needs_labels_and_a_checkpoint(monkeypatch):
+    import importlib.util
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # as when run as a script
+
+    spec = importlib.util.spec_from_file_location("oracle",
+                                                  ROOT / "benchmarks" / "inlier_oracle.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    pair = {"mask": torch.tensor([True, True, False]), "is_inlier": torch.tensor([1, 0, 1]),
+            "pair_id": "p"}
+    assert mod.inliers_only(pair)["mask"].tolist() == [True, False, False]
+    with pytest.raises(ValueError, match="pair p: no is_inlier labels"):
+        mod.inliers_only({"mask": pair["mask"], "pair_id": "p"})
+    with pytest.raises(SystemExit):
+        mod.main(["--estimators", "learned"])

@@ -1,0 +1,116 @@
+#!/usr/bin/env python
+"""Headroom of match weighting: estimators on all matches and on the true inliers only.
+
+Every row runs twice on the same pairs: on each pair's matches as the benchmark gives them,
+and with only its ground-truth inliers kept (the items' ``is_inlier``; the outliers are
+masked out, nothing else changes). The second run is an oracle that no weighting of the
+matches can beat by much where the labels are geometric (a match cache's labels come from
+depth: transfer error >= 3 px): what an estimator gains there bounds what a learned
+weighting could add on top of it. The synthetic benchmarks also label as outliers some
+matches that lie on their epipolar line (harmless to the pose), so there the oracle loses
+information and bounds nothing. Prints both tables and the gain per row; writes JSON.
+
+The pairs are the first ``--num-pairs`` of a synthetic benchmark (``--benchmark``), or of a
+match cache (``--cache DIR``, e.g. ``<data.match_cache_dir>/test`` for ``rendered_lg``).
+Rows are built from their conf/estimator configs; ``learned`` needs ``--ckpt``.
+
+Usage:
+    python benchmarks/inlier_oracle.py --cache DIR/test --estimators poselib,learned --ckpt CKPT
+    python benchmarks/inlier_oracle.py --quick   # 8 synthetic pairs, classic rows: a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+from ihls import resolve_device
+
+from twoview.data import MatchCacheDataset, SyntheticTwoView
+from twoview.evaluation import BenchmarkResult, evaluate, format_table
+from twoview.runner import build_estimator, estimator_config
+
+
+def inliers_only(pair: dict[str, Any]) -> dict[str, Any]:
+    """The pair with its mask cut to the ground-truth inliers.
+
+    Raises:
+        ValueError: when the pair has no ``is_inlier`` labels.
+    """
+    if "is_inlier" not in pair:
+        raise ValueError(f"pair {pair.get('pair_id', '?')}: no is_inlier labels, no oracle")
+    return {**pair, "mask": pair["mask"].bool() & pair["is_inlier"].bool()}
+
+
+def load_pairs(args: argparse.Namespace) -> tuple[str, list[dict[str, Any]]]:
+    n = 8 if args.quick else args.num_pairs
+    if args.cache is not None:
+        dataset: Any = MatchCacheDataset(args.cache)
+        name = str(args.cache)
+    else:
+        dataset = SyntheticTwoView(args.benchmark, seed=0)
+        name = args.benchmark
+    return name, [dataset[i] for i in range(min(n, len(dataset)))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--benchmark", default="synthetic_hard", help="a synthetic benchmark")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="a match cache split directory instead (e.g. DIR/test)")
+    ap.add_argument("--num-pairs", type=int, default=500)
+    ap.add_argument("--estimators", default="magsac_px,poselib",
+                    help="comma-separated conf/estimator configs")
+    ap.add_argument("--ckpt", default=None, help="checkpoint of the learned row")
+    ap.add_argument("--device", default="cpu", help="device of the learned row (cpu, cuda)")
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/inlier_oracle.json"))
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    resolve_device(args.device, "inlier_oracle.py")
+    names = [n for n in args.estimators.split(",") if n]
+    if "learned" in names and args.ckpt is None:
+        ap.error("the learned row needs --ckpt")
+    torch.set_num_threads(1)
+    benchmark, pairs = load_pairs(args)
+    try:
+        oracle = [inliers_only(p) for p in pairs]
+    except ValueError as err:
+        ap.error(str(err))
+
+    results: dict[str, list[BenchmarkResult]] = {"all matches": [], "true inliers only": []}
+    for name in names:
+        cfg = estimator_config(name)
+        if name == "learned":
+            cfg.ckpt, cfg.device = args.ckpt, args.device
+        est = build_estimator(cfg)
+        for label, items in (("all matches", pairs), ("true inliers only", oracle)):
+            res = evaluate(est, items, batch_size=args.batch_size, progress=False,
+                           benchmark=f"{benchmark} ({label})")
+            res.estimator = name
+            results[label].append(res)
+    for label, rows in results.items():
+        print(f"## {label}: the first {len(pairs)} pairs of {benchmark}\n")
+        print(format_table(rows, markdown=True) + "\n")
+    gains = {r.estimator: 100 * (o.auc[5] - r.auc[5])
+             for r, o in zip(results["all matches"], results["true inliers only"], strict=True)}
+    for name, gain in gains.items():
+        print(f"AUC@5 gain with the true inliers only, {name}: {gain:+.2f}")
+    record = {"benchmark": benchmark, "num_pairs": len(pairs), "ckpt": args.ckpt,
+              "command": " ".join(["python", "benchmarks/inlier_oracle.py",
+                                   *(sys.argv[1:] if argv is None else argv)]),
+              "rows": {label: [{**r.to_json_dict(), "per_pair": None} for r in rows]
+                       for label, rows in results.items()},
+              "auc5_gain": gains}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
