@@ -117,3 +117,20 @@ def test_a_given_start_f_is_the_heads_f0_and_steps_overrides_m(batch):
         head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], start=F0[:1])
     with pytest.raises(ValueError, match="steps"):
         head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], start=F0, steps=-1)
+
+
+def test_a_given_gamma0_replaces_g_init(batch):
+    """gamma0 from an earlier call gives the same outputs without running g_init."""
+    torch.set_num_threads(1)
+    head = _head(eval_iterations=2).eval()
+    with torch.no_grad():
+        full = _run(head, batch)
+        head.g_init.forward = None  # must not be called
+        again = head(batch["x0"], batch["x1"], batch["tau"], batch["mask"], batch["K0"],
+                     batch["K1"], gamma0=full["weights"][0])
+    del head.g_init.forward
+    for a, b in zip(full["F"] + full["weights"], again["F"] + again["weights"], strict=True):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+    with pytest.raises(ValueError, match=r"gamma0: must be \(B, N\)"):
+        head(batch["x0"], batch["x1"], batch["tau"], batch["mask"],
+             gamma0=full["weights"][0][:, :5])

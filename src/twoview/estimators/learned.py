@@ -277,7 +277,8 @@ class LearnedEstimator(Estimator):
             E, x0, x1, K0, K1, w, mask, vote_threshold=self.inlier_threshold,
             polish_iterations=self.polish_iterations, polish_kernel_px=self.polish_kernel_px)
         for _ in range(self.reweight_passes):
-            R, t, w = self._reweight(x0, x1, tau, mask, K0, K1, tau_schema, R, t)
+            R, t, w = self._reweight(x0, x1, tau, mask, K0, K1, tau_schema, R, t,
+                                     out["weights"][0])
         vote = cheirality_voters(w, mask, self.inlier_threshold)
         converged = out.get("converged")
         results = []
@@ -310,14 +311,15 @@ class LearnedEstimator(Estimator):
 
     def _reweight(
         self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor, K1: Tensor,
-        tau_schema: Any, R: Tensor, t: Tensor,
+        tau_schema: Any, R: Tensor, t: Tensor, gamma0: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """One re-weighting pass from the pose (R (B, 3, 3), t (B, 3)): its weights (B, N)
-        from g_ref, then the polish from that pose with them."""
+        from g_ref (with the first forward's gamma_0 (B, N)), then the polish from that pose
+        with them."""
         E = skew(t) @ R
         F = torch.linalg.inv(K1).mT @ E @ torch.linalg.inv(K0)
         out = self._forward(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, start=F,
-                            steps=1, solve_last=False)
+                            steps=1, solve_last=False, gamma0=gamma0)
         w = out["weights"][-1].to(x0.dtype)
         R, t = weighted_pose_from_essential(
             E, x0, x1, K0, K1, w, mask, vote_threshold=self.inlier_threshold,

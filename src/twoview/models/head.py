@@ -253,6 +253,7 @@ class GeometryHead(nn.Module):
         start: nn.Module | Tensor | None = None,
         solve_last: bool = True,
         steps: int | None = None,
+        gamma0: Tensor | None = None,
     ) -> dict[str, Any]:
         """Estimate the two-view geometry of a padded batch of matches.
 
@@ -275,6 +276,8 @@ class GeometryHead(nn.Module):
                 need the final weights but not F_M (the learned estimator's
                 ``polish_from="start"``).
             steps: the refinement steps M of this call (>= 0); None: :attr:`num_steps`.
+            gamma0: (B, N) weights gamma_0 that replace g_init's, e.g. ``"weights"[0]`` of
+                an earlier call on the same matches (g_init is then not run); None: g_init.
 
         Returns:
             dict with
@@ -306,7 +309,13 @@ class GeometryHead(nn.Module):
         c1 = torch.where(m[..., None], c1, zero)
         base = match_features(c0, c1, tau, m, self.use_tau)  # (B, N, 8)
 
-        gamma = self.g_init(base, m).to(f64) * w
+        if gamma0 is None:
+            gamma = self.g_init(base, m).to(f64) * w
+        elif gamma0.shape != m.shape:
+            raise ValueError(f"gamma0: must be (B, N) = {tuple(m.shape)}; "
+                             f"got {tuple(gamma0.shape)}")
+        else:
+            gamma = gamma0.to(x0.device, f64) * w
         init = self.init if start is None else start
         if isinstance(init, Tensor):
             if init.shape != (x0.shape[0], 3, 3):
