@@ -50,7 +50,7 @@ def load_pairs(args: argparse.Namespace) -> tuple[str, list[dict[str, Any]]]:
     n = 8 if args.quick else args.num_pairs
     if args.cache is not None:
         dataset: Any = MatchCacheDataset(args.cache)
-        name = str(args.cache)
+        name = f"{args.cache.parent.name}/{args.cache.name}"
     else:
         dataset = SyntheticTwoView(args.benchmark, seed=0)
         name = args.benchmark
