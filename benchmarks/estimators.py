@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from ihls import resolve_device
+from ihls import resolve_device, write_json
 from omegaconf import OmegaConf
 
 from twoview.data import SyntheticTwoView
@@ -185,9 +185,7 @@ def main(argv: list[str] | None = None) -> int:
               "ratios": ratios}
     if "learned (batched)" in ms:
         record["batched_vs_single_max_gap_deg"] = max_error_gap(results[0], results[1])
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(record, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_json(args.out, record)
     return 0
 
 

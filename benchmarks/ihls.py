@@ -36,6 +36,13 @@ def resolve_device(name: str, script: str) -> torch.device:
     return device
 
 
+def write_json(out: Path, report: dict) -> None:
+    """Write a benchmark's JSON report (parents created) and say where."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1) + "\n")
+    print(f"wrote {out}")
+
+
 def timed(fn, repeats: int, device: torch.device) -> float:
     """Median wall time of fn() in seconds."""
     samples = []
@@ -313,9 +320,7 @@ def main() -> None:
               "args": {k: str(v) for k, v in vars(args).items()},
               "backward": backward, "throughput": throughput, "machine_limit": limit,
               "goals": goals}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
-    print(f"\nwrote {args.out}")
+    write_json(args.out, report)
 
 
 if __name__ == "__main__":

@@ -22,13 +22,12 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 import torch
-from ihls import resolve_device
+from ihls import resolve_device, write_json
 
 from twoview.data import MatchCacheDataset, SyntheticTwoView
 from twoview.evaluation import BenchmarkResult, evaluate, format_table
@@ -106,9 +105,7 @@ def main(argv: list[str] | None = None) -> int:
               "rows": {label: [{**r.to_json_dict(), "per_pair": None} for r in rows]
                        for label, rows in results.items()},
               "auc5_gain": gains}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(record, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_json(args.out, record)
     return 0
 
 

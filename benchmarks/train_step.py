@@ -14,7 +14,6 @@ Prints a table and writes JSON (default benchmarks/results/train_step.json). Not
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 from pathlib import Path
 
@@ -22,7 +21,7 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
-from ihls import print_table, resolve_device, timed_call
+from ihls import print_table, resolve_device, timed_call, write_json
 from memory import peak_bytes
 
 from twoview.data import SyntheticTwoView, collate_pairs
@@ -115,9 +114,7 @@ def main() -> None:
     report = {"device": str(device), "torch": torch.__version__,
               "platform": platform.platform(), "threads": torch.get_num_threads(),
               "args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
-    print(f"\nwrote {args.out}")
+    write_json(args.out, report)
 
 
 if __name__ == "__main__":
