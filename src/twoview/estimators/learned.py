@@ -41,9 +41,9 @@ class LearnedEstimator(Estimator):
     of the pose). The head runs in eval mode under ``torch.no_grad`` (its train/eval flag is
     restored).
 
-    ``inliers`` are the final weights gamma_M of the valid matches (N,) float. ``time_s`` of
-    a batched call is the batch time divided by the batch size. ``info`` holds
-    ``converged`` (every IHLS solve converged) and ``num_votes``.
+    ``inliers`` are the last weights (gamma_M, or the last re-weighting pass's) of the
+    valid matches (N,) float. ``time_s`` of a batched call is the batch time divided by the
+    batch size. ``info`` holds ``converged`` (every IHLS solve converged) and ``num_votes``.
 
     Args:
         head: a ``twoview.models.GeometryHead`` (or any module with its forward contract).
