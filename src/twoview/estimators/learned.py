@@ -16,7 +16,12 @@ from torch import Tensor, nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
 from twoview.estimators.checkpoints import head_from_checkpoint
-from twoview.geometry import essential_from_fundamental, skew, weighted_pose_from_essential
+from twoview.geometry import (
+    essential_from_fundamental,
+    fundamental_from_essential,
+    skew,
+    weighted_pose_from_essential,
+)
 from twoview.geometry.refine import cheirality_voters
 from twoview.models import GeometryHead, PoseLibStart
 
@@ -146,28 +151,22 @@ class LearnedEstimator(Estimator):
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu", mode: str = "fundamental",
-        inlier_threshold: float | None = None, eval_iterations: int | None = None,
-        polish_iterations: int | None = None, polish_kernel_px: float | None = None,
-        num_hypotheses: int | None = None, score_points: int | None = None,
-        start: str = "head", start_threshold_px: float = 2.0,
-        start_max_iterations: int = 1000, polish_from: str = "final",
-        start_min_weight: float = 0.0, reweight_passes: int = 0,
+        cls, path: str | Path, device: str | torch.device = "cpu",
+        inlier_threshold: float | None = None, polish_iterations: int | None = None,
+        polish_kernel_px: float | None = None, **knobs: Any,
     ) -> LearnedEstimator:
         """Load the head of a GeometryHeadModule or EndToEndModule Lightning checkpoint.
 
         Args:
             path: checkpoint file.
             device: map_location and the device the head runs on.
-            mode: see the class docstring.
             inlier_threshold: None uses the module's ``inlier_threshold`` hyperparameter
                 (0.5 when absent).
-            eval_iterations, num_hypotheses, score_points: see the class docstring (None:
-                the checkpoint's head settings).
-            start, start_threshold_px, start_max_iterations, start_min_weight, polish_from,
-            reweight_passes: see the class docstring.
             polish_iterations, polish_kernel_px: None uses the module's hyperparameters
                 (10 and 1.0 when absent), so eval polishes as validation did.
+            **knobs: the other constructor arguments (``mode``, ``eval_iterations``,
+                ``start``, ...; see the class docstring). ``eval_iterations``,
+                ``num_hypotheses`` and ``score_points`` left None keep the checkpoint's.
 
         Raises:
             FileNotFoundError: if ``path`` does not exist (the message names it).
@@ -184,13 +183,9 @@ class LearnedEstimator(Estimator):
             polish_iterations = int(hparams.get("polish_iterations", 10))
         if polish_kernel_px is None:
             polish_kernel_px = hparams.get("polish_kernel_px", 1.0)
-        est = cls(head, device=device, mode=mode, inlier_threshold=inlier_threshold,
-                  eval_iterations=eval_iterations, polish_iterations=polish_iterations,
-                  polish_kernel_px=polish_kernel_px, num_hypotheses=num_hypotheses,
-                  score_points=score_points, start=start,
-                  start_threshold_px=start_threshold_px,
-                  start_max_iterations=start_max_iterations, polish_from=polish_from,
-                  start_min_weight=start_min_weight, reweight_passes=reweight_passes)
+        est = cls(head, device=device, inlier_threshold=inlier_threshold,
+                  polish_iterations=polish_iterations, polish_kernel_px=polish_kernel_px,
+                  **knobs)
         est.checkpoint = str(path)
         return est
 
@@ -317,7 +312,7 @@ class LearnedEstimator(Estimator):
         from g_ref (with the first forward's gamma_0 (B, N)), then the polish from that pose
         with them."""
         E = skew(t) @ R
-        F = torch.linalg.inv(K1).mT @ E @ torch.linalg.inv(K0)
+        F = fundamental_from_essential(E, K0, K1)
         out = self._forward(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema, start=F,
                             steps=1, solve_last=False, gamma0=gamma0)
         w = out["weights"][-1].to(x0.dtype)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from twoview.geometry import skew, weighted_eight_point
+from twoview.geometry import fundamental_from_essential, skew, weighted_eight_point
 from twoview.geometry.poselib_bridge import relative_pose
 
 __all__ = ["PoseLibStart"]
@@ -124,8 +124,7 @@ class PoseLibStart(nn.Module):
             found[i] = True
         dev = gamma.device
         E_t = skew(torch.from_numpy(ts).to(dev)) @ torch.from_numpy(Rs).to(dev)
-        k0_t, k1_t = K0.detach().to(dev, f64), K1.detach().to(dev, f64)
-        F_pix = torch.linalg.inv(k1_t).mT @ E_t @ torch.linalg.inv(k0_t)
+        F_pix = fundamental_from_essential(E_t, K0.detach().to(dev, f64), K1.detach().to(dev, f64))
         t0, t1 = T0.detach().to(f64), T1.detach().to(f64)
         Fc = torch.linalg.inv(t1).mT @ F_pix @ torch.linalg.inv(t0)
         found_t = torch.from_numpy(found).to(dev)
