@@ -2,9 +2,9 @@
 """Accuracy and speed of the estimators on the same benchmark pairs, in one run.
 
 Rows: the learned head with its test-time defaults (conf/estimator/learned.yaml) run on
-batches and one pair at a time, the learned head with other test-time settings
-(``--variant``, repeatable, batched; by default the speed preset of
-conf/protocol/learned_fast.json), and
+batches and one pair at a time, the learned head under other estimator configs
+(``--variant NAME``, repeatable, batched; by default the speed preset
+conf/estimator/learned_fast.yaml), and
 the classic estimators (``--estimators``, built from their conf/estimator configs, one pair
 at a time). Every row is built from its config, as eval.py builds it. The pairs are the
 first ``--num-pairs`` of ``--benchmark`` (the pairs ``final_eval`` and ``eval.py`` use). All
@@ -21,10 +21,8 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -38,54 +36,13 @@ from twoview.models import (
     INIT_CHANNELS,
     REF_CHANNELS,
     GeometryHead,
-    GuidedHypothesisInit,
+    GuidedStart,
     IHLSSolver,
     WeightNet,
 )
 from twoview.runner import build_estimator, estimator_config
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = ROOT / "conf" / "estimator"
-FAST_RECORD = ROOT / "conf" / "protocol" / "learned_fast.json"
-"""The speed preset: the fastest validation setting at least as accurate as the defaults
-before ``start_min_weight``; its ``chosen`` knobs, and the ``fixed`` ones of knobs added after
-that sweep, are the default ``--variant``."""
-
-
-def configured_knobs() -> dict[str, Any]:
-    """The non-null test-time knobs of conf/estimator/learned.yaml."""
-    cfg = OmegaConf.load(CONF / "learned.yaml")
-    return {k: cfg[k] for k in cfg if k not in ("_target_", "name", "ckpt")
-            and cfg.get(k) is not None}
-
-
-def fast_preset() -> str:
-    """The speed preset's knobs that differ from learned.yaml, as 'a=1,b=2'."""
-    record = json.loads(FAST_RECORD.read_text())
-    chosen = {**record["chosen"], **record.get("fixed", {})}
-    knobs = configured_knobs()
-    return ",".join(f"{k}={v}" for k, v in chosen.items() if knobs.get(k) != v)
-
-
-def variant_row(knobs: str) -> str:
-    """The table name of a variant row."""
-    return f"learned {knobs} (batched)"
-
-
-def parse_knobs(text: str) -> dict[str, Any]:
-    """'a=1,b=head' -> {'a': 1, 'b': 'head'}; the names must be keys of learned.yaml."""
-    known = [k for k in OmegaConf.load(CONF / "learned.yaml") if k not in ("_target_", "name")]
-    out: dict[str, Any] = {}
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        name, _, value = part.partition("=")
-        if name not in known:
-            raise ValueError(f"unknown learned knob {name!r}; choose from {', '.join(known)}")
-        try:
-            number = float(value)
-            out[name] = int(number) if number.is_integer() and "." not in value else number
-        except ValueError:
-            out[name] = value
-    return out
 
 
 def tiny_head() -> GeometryHead:
@@ -93,13 +50,25 @@ def tiny_head() -> GeometryHead:
     torch.manual_seed(0)
     return GeometryHead(WeightNet(INIT_CHANNELS, (8,)), WeightNet(REF_CHANNELS, (8,)),
                         IHLSSolver(max_iters=10), iterations=1,
-                        init=GuidedHypothesisInit(eval_num_hypotheses=64, score_points=64))
+                        start=GuidedStart(eval_num_hypotheses=64, score_points=64))
 
 
-def learned(args: argparse.Namespace, knobs: dict[str, Any]) -> Estimator:
+def learned(args: argparse.Namespace, config: str) -> Estimator:
+    """The learned estimator of conf/estimator/<config>.yaml with this run's head."""
+    cfg = estimator_config(config)
+    if cfg.get("name") != "learned":
+        raise ValueError(f"--variant {config}: conf/estimator/{config}.yaml is not a learned "
+                         "estimator config")
+    knobs = {k: v for k, v in OmegaConf.to_container(cfg).items()
+             if k not in ("_target_", "name", "ckpt")}
     if args.quick and args.ckpt is None:
-        return build("learned", head=tiny_head(), device=args.device, **knobs)
+        return build("learned", head=tiny_head().to(args.device), **knobs)
     return build("learned", ckpt=args.ckpt, device=args.device, **knobs)
+
+
+def variant_row(config: str) -> str:
+    """The table name of a variant row."""
+    return f"{config} (batched)"
 
 
 def run_rows(rows: list[tuple[str, Estimator, int]], pairs: list[dict], chunk: int,
@@ -135,26 +104,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--estimators", default="magsac_px,poselib,ransac",
                     help="comma-separated classic estimators (their conf/estimator configs)")
     ap.add_argument("--variant", action="append", default=None,
-                    help="learned knobs 'a=1,b=2' of an extra learned row (repeatable; default: "
-                         "the speed preset; '' alone: no extra row)")
+                    help="another learned estimator config, conf/estimator/NAME.yaml, as an "
+                         "extra row (repeatable; default: learned_fast; '' alone: none)")
     ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/estimators.json"))
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     device = resolve_device(args.device, "estimators.py")
-    variants = [v for v in (args.variant if args.variant is not None else [fast_preset()]) if v]
+    variants = [v for v in (args.variant if args.variant is not None else ["learned_fast"]) if v]
     torch.set_num_threads(1)
     n = 8 if args.quick else args.num_pairs
     dataset = SyntheticTwoView(args.benchmark, seed=0)
     pairs = [dataset[i] for i in range(min(n, len(dataset)))]
 
-    knobs = configured_knobs()
     rows: list[tuple[str, Estimator, int]] = []
     if args.ckpt is not None or args.quick:
-        rows += [("learned (batched)", learned(args, knobs), args.batch_size),
-                 ("learned (1 at a time)", learned(args, knobs), 1)]
-        for text in variants:
-            rows.append((variant_row(text), learned(args, {**knobs, **parse_knobs(text)}),
-                         args.batch_size))
+        rows += [("learned (batched)", learned(args, "learned"), args.batch_size),
+                 ("learned (1 at a time)", learned(args, "learned"), 1)]
+        for name in variants:
+            rows.append((variant_row(name), learned(args, name), args.batch_size))
     else:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
@@ -162,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     results = run_rows(rows, pairs, args.batch_size, args.benchmark)
 
     print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "
-          f"(learned knobs {knobs or 'of the checkpoint'}, variants: {variants or '-'}; "
+          f"(variants: {variants or '-'}; "
           f"device {device})\n")
     print(format_table(results, markdown=True))
     ms = {r.estimator: r.ms_per_pair for r in results}
@@ -177,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in ratios.items():
         print(f"ms/pair {key}: {value:.3f}")
     record = {"benchmark": args.benchmark, "num_pairs": len(pairs), "device": args.device,
-              "batch_size": args.batch_size, "learned_knobs": knobs, "variants": variants,
+              "batch_size": args.batch_size, "variants": variants,
               "ckpt": args.ckpt, "command": " ".join(["python", "benchmarks/estimators.py",
                                                       *(sys.argv[1:] if argv is None else argv)]),
               "rows": [{**r.to_json_dict(), "ms_per_pair": r.ms_per_pair,

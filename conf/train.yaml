@@ -1,6 +1,6 @@
 # python train.py [group=option ...] [key=value ...]
 # The default job is what the group defaults below say: the IHLS geometry head (guided
-# start, model/init=guided) on embedded synthetic matches, sized for a 2-core CPU, then
+# start, model/start=guided) on embedded synthetic matches, sized for a 2-core CPU, then
 # every estimator on synthetic_easy and synthetic_hard (final_eval).
 # The defaults list is the override order: later entries win, `experiment` last.
 defaults:

@@ -17,7 +17,8 @@ of its AUC@5 and its ``win_rate``, the fraction of resamples in which the rule p
 test checks that each config's value equals its record's ``chosen``.
 
 A trained estimator takes ``--ckpt``; ``--grid "a=1,2;b=3,4"`` sweeps every combination of
-several constructor arguments (a speed/accuracy curve: the table has ms/pair), and with
+several constructor arguments (a list value is written ``[x+y]``, ``[]`` for an empty one;
+a speed/accuracy curve: the table has ms/pair), and with
 ``--reference "a=2,b=4"`` the choice is the fastest combination whose AUC@5 is at least the
 reference's (the current default's) instead of the most accurate one.
 
@@ -25,7 +26,7 @@ Usage:
     python scripts/sweep_threshold.py --estimator poselib --values 0.5,1,1.5,2,3 \
         --split val --preset synthetic_hard --num-pairs 200 --out conf/protocol/poselib.json
     python scripts/sweep_threshold.py --estimator learned --ckpt last.ckpt --batch-size 32 \
-        --grid "start=head,poselib;eval_iterations=2,8" --tolerance 0.25
+        --grid "start=head,poselib;schedule=[pose+pose],[ihls+pose+pose]" --tolerance 0.25
 """
 
 from __future__ import annotations
@@ -154,12 +155,16 @@ def choose_fastest(rows: list[dict[str, Any]], reference: dict[str, Any] | None 
     return min(good, key=lambda r: (r["ms_per_pair"], -r["auc@5"]))
 
 
-def parse_value(text: str) -> int | float | str:
-    """'3' -> 3, '0.5' -> 0.5, 'poselib' -> 'poselib'."""
+def parse_value(text: str) -> int | float | str | list[str]:
+    """'3' -> 3, '0.5' -> 0.5, 'poselib' -> 'poselib', '[ihls+pose]' -> ['ihls', 'pose'],
+    '[]' -> [] (a list-valued knob such as the learned estimator's schedule)."""
+    text = text.strip()
+    if text.startswith("[") and text.endswith("]"):
+        return [part.strip() for part in text[1:-1].split("+") if part.strip()]
     try:
         value = float(text)
     except ValueError:
-        return text.strip()
+        return text
     return int(value) if value.is_integer() and "." not in text else value
 
 

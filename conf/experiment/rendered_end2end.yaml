@@ -8,7 +8,7 @@ defaults:
   - override /benchmark: rendered
   - override /estimator: learned
   # the paper's head: weighted 8-point F_0, M = iterations at evaluation too
-  - override /model/init: none
+  - override /model/start: eight_point
 
 matcher:
   config: outdoor

@@ -6,7 +6,7 @@
 defaults:
   - base/scannet_train
   # F_0 and M as in the paper: the weighted 8-point, M = iterations at evaluation too
-  - override /model/init: none
+  - override /model/start: eight_point
   - override /estimator: learned
 
 model:

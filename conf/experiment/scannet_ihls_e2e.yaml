@@ -10,7 +10,7 @@ defaults:
   - base/scannet_train
   - override /stage: end2end
   # F_0 and M as in the paper: the weighted 8-point, M = iterations at evaluation too
-  - override /model/init: none
+  - override /model/start: eight_point
   - override /estimator: learned
 
 head_weights: null

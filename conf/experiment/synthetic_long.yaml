@@ -3,8 +3,8 @@
 #   python train.py experiment=synthetic_long
 # Versus the default job: 8 epochs instead of 4, M = 3 refinement steps in training (8 at
 # evaluation, as in the default job), a stronger auxiliary inlier BCE (lambda_cls 3) and a
-# 50-step lr warm-up. F_0 comes from the default job's guided start (model/init=guided);
-# model/init=none gives the paper's weighted 8-point.
+# 50-step lr warm-up. F_0 comes from the default job's guided start (model/start=guided);
+# model/start=eight_point gives the paper's weighted 8-point.
 trainer:
   max_epochs: 8
   max_time: "00:00:24:00"

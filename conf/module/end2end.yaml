@@ -12,13 +12,12 @@ lr: 1.0e-5
 weight_decay: 0.0
 warmup_steps: 0
 max_matches: 2048
-inlier_threshold: 0.5
-# eval-time pose polish: weighted, Cauchy-robust LM on the pixel Sampson error (0 = off)
-polish_iterations: 10
-polish_kernel_px: 1.0
 epipolar_threshold: 5.0e-4
 # a LoFTR checkpoint (official, kornia or a MatcherModule/EndToEndModule .ckpt) to start from
 matcher_weights: null
 # a GeometryHeadModule / EndToEndModule checkpoint whose head.* weights initialise the head
 head_weights: null
 depth_tol: 0.2
+# validation scores the deployed estimator (conf/estimator/learned.yaml's defaults for the
+# IHLS head); a dict of its knobs overrides them, e.g. {schedule: [ihls, ihls]}
+estimator: null

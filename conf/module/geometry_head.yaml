@@ -7,7 +7,6 @@ loss: ${loss}
 lr: 1.0e-3
 weight_decay: 0.0
 warmup_steps: 0
-inlier_threshold: 0.5
-# eval-time pose polish: weighted, Cauchy-robust LM on the pixel Sampson error (0 = off)
-polish_iterations: 10
-polish_kernel_px: 1.0
+# validation scores the deployed estimator (conf/estimator/learned.yaml's defaults for the
+# IHLS head); a dict of its knobs overrides them, e.g. {schedule: [ihls, ihls]}
+estimator: null

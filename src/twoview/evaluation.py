@@ -42,7 +42,7 @@ from twoview.geometry import relative_pose_error
 from twoview.metrics import pose_auc, pose_error
 
 __all__ = ["THRESHOLDS", "BenchmarkResult", "evaluate", "format_settings", "format_table",
-           "load_results"]
+           "load_results", "pair_errors"]
 
 THRESHOLDS = (5, 10, 20)
 """AUC thresholds in degrees."""
@@ -175,9 +175,10 @@ def _benchmark_name(dataset: Any) -> str:
     return type(dataset).__name__
 
 
-def _pair_errors(
+def pair_errors(
     res: EstimatorResult, T_0to1: torch.Tensor
 ) -> tuple[float, float]:
+    """(err_R, err_t) in degrees of one result against its (4, 4) ``T_0to1``; inf on failure."""
     if not res.success or res.R is None or res.t is None:
         return math.inf, math.inf
     T = torch.as_tensor(T_0to1, dtype=torch.float64)
@@ -239,7 +240,7 @@ def evaluate(
                                    f"for {len(idx)} pairs")
             ids = batch.get("pair_id", [str(i) for i in idx])
             for j, res in enumerate(results):
-                err_R, err_t = _pair_errors(res, batch["T_0to1"][j])
+                err_R, err_t = pair_errors(res, batch["T_0to1"][j])
                 out.per_pair.append({"id": str(ids[j]), "err_R": err_R, "err_t": err_t,
                                      "time_s": float(res.time_s)})
             bar.update(len(idx))

@@ -33,7 +33,7 @@ TWG = {"_target_": "twoview.losses.TwoViewLoss"}
 def saved(tmp_path_factory: pytest.TempPathFactory,
           save_checkpoint) -> tuple[GeometryHeadModule, Path]:
     torch.manual_seed(0)
-    module = GeometryHeadModule(HEAD, TWG, inlier_threshold=0.4, polish_iterations=2)
+    module = GeometryHeadModule(HEAD, TWG, estimator={"inlier_threshold": 0.4})
     return module, save_checkpoint(module, tmp_path_factory.mktemp("ckpt") / "head.ckpt")
 
 
@@ -52,14 +52,13 @@ def test_head_from_checkpoint_rebuilds_the_trained_head(saved: tuple) -> None:
     module, path = saved
     head, hparams = head_from_checkpoint(path)
     assert isinstance(head, GeometryHead) and not head.training
-    assert hparams["inlier_threshold"] == 0.4 and hparams["polish_iterations"] == 2
+    assert hparams["estimator"] == {"inlier_threshold": 0.4}
     state = module.head.state_dict()
     assert state.keys() == head.state_dict().keys()
     for key, value in state.items():
         assert torch.equal(value, head.state_dict()[key]), key
-    est = build("learned", ckpt=str(path))
-    assert est.inlier_threshold == 0.4 and est.polish_iterations == 2
-    assert est.checkpoint == str(path)
+    est = build("learned", ckpt=str(path))  # the estimator's own defaults, one source
+    assert est.inlier_threshold == 0.5 and est.checkpoint == str(path)
 
 
 @pytest.mark.parametrize("kind", ["random", "truncated", "empty"])

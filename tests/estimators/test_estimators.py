@@ -21,7 +21,7 @@ from twoview.models import (
     INIT_CHANNELS,
     REF_CHANNELS,
     GeometryHead,
-    GuidedHypothesisInit,
+    GuidedStart,
     IHLSSolver,
     WeightNet,
 )
@@ -101,7 +101,7 @@ def test_build_learned_needs_ckpt_or_head(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.ckpt"):
         build("learned", ckpt=str(missing))
     with pytest.raises(FileNotFoundError, match="nope.ckpt"):
-        LearnedEstimator.from_checkpoint(missing)
+        LearnedEstimator(ckpt=missing)
 
 
 # ----------------------------------------------------------------------------- contract
@@ -119,7 +119,9 @@ def _check_contract(res: EstimatorResult, n: int) -> None:
 
 @pytest.mark.parametrize("name", CLASSIC)
 def test_contract_and_accuracy_clean(name, clean_pairs):
-    est = build(name)
+    # ransac at LoFTR's 0.5 px: its default 2 px (chosen on noisy pairs) is too loose a
+    # consensus for these near-noise-free pairs, with no refit after the minimal sample
+    est = build(name, **({"threshold_px": 0.5} if name == "ransac" else {}))
     errs = []
     for p in clean_pairs:
         res = _call(est, p)
@@ -252,7 +254,8 @@ def test_ransac_uses_the_loftr_protocol(monkeypatch, clean_pairs):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(cv_est.cv2, "findEssentialMat", spy)
-    est = build("ransac")
+    assert build("ransac").threshold_px == 2.0  # the validation choice, conf/estimator
+    est = build("ransac", threshold_px=0.5)
     res = est(p["x0"], p["x1"], K0, K1)
     assert res.success
     focal = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
@@ -312,7 +315,7 @@ def _guided_head() -> GeometryHead:
     return GeometryHead(
         WeightNet(INIT_CHANNELS, (16,)), WeightNet(REF_CHANNELS, (16,)),
         IHLSSolver(max_iters=200), iterations=1,
-        init=GuidedHypothesisInit(eval_num_hypotheses=64, score_points=96),
+        start=GuidedStart(eval_num_hypotheses=64, score_points=96),
     )
 
 
@@ -323,7 +326,7 @@ def test_learned_batches_equal_one_at_a_time():
     (zero-padded) length, so gamma agrees to float32 rounding, not bit for bit; the poses
     then agree far below 1e-6 degrees on well-posed pairs.
     """
-    est = build("learned", head=_guided_head())
+    est = build("learned", head=_guided_head(), start="head", schedule=["ihls", "pose"])
     est.chunk_pairs = 2  # several chunks of different lengths
     ds = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=5, num_matches=(64, 160))
     items = [ds[i] for i in range(5)]
@@ -339,30 +342,13 @@ def test_learned_batches_equal_one_at_a_time():
     assert all(r.time_s == batched[0].time_s for r in batched)  # batch time / batch size
 
 
-def test_learned_test_time_knobs_set_the_head():
-    head = _guided_head()
-    est = build("learned", head=head, num_hypotheses=32, score_points=48, eval_iterations=3)
-    assert (head.init.eval_num_hypotheses, head.init.score_points) == (32, 48)
-    assert head.eval_iterations == 3 and est.head is head
-    with pytest.raises(ValueError, match="num_hypotheses"):
-        build("learned", head=_guided_head(), num_hypotheses=0)
-    with pytest.raises(ValueError, match="guided start"):
-        build("learned", head=_tiny_head(), num_hypotheses=64)
-
-
-def test_learned_pose_polish_option():
-    """polish_iterations=0 gives the head's unpolished pose; the default polishes it."""
+def test_learned_pose_steps_polish_the_start():
+    """A pose step moves the start's pose; an empty schedule keeps it."""
     head = _tiny_head()
     ds = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=2, num_matches=(64, 128))
     batch = collate_pairs([ds[0], ds[1]])
-    plain = build("learned", head=head, polish_iterations=0).estimate_batch(batch)
-    polished = build("learned", head=head).estimate_batch(batch)
-    assert build("learned", head=head).polish_iterations == 10
+    plain = build("learned", head=head, schedule=[]).estimate_batch(batch)
+    polished = build("learned", head=head, schedule=["pose"]).estimate_batch(batch)
     for a, b in zip(plain, polished, strict=True):
-        np.testing.assert_allclose(a.F, b.F)  # the polish changes the pose, not the head's F
         assert not np.allclose(a.R, b.R)
         np.testing.assert_allclose(b.R @ b.R.T, np.eye(3), atol=1e-10)
-    with pytest.raises(ValueError, match="polish"):
-        build("learned", head=head, polish_iterations=-1)
-    with pytest.raises(ValueError, match="polish"):
-        build("learned", head=head, polish_kernel_px=0.0)

@@ -52,29 +52,44 @@ def test_sweep_is_on_validation_and_its_command_is_in_the_config(name: str) -> N
     assert record["command"] in text, f"conf/estimator/{name}.yaml must name its sweep command"
 
 
-LEARNED = ("learned_start", "learned_eval_iterations", "learned_start_threshold",
-           "learned_start_min_weight", "learned_reweight_passes")
-"""The validation sweeps of the learned estimator's test-time knobs."""
+LEARNED = "learned_schedule"
+"""The validation sweep of the learned estimator's test-time knobs."""
+FAST_TOLERANCE = 1.0
+"""The speed preset (conf/estimator/learned_fast.yaml): the fastest swept setting within this
+many AUC@5 points of the best one."""
 
 
 def test_every_committed_sweep_belongs_to_a_swept_config() -> None:
-    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == (set(SWEPT) | set(LEARNED)
-                                                                     | {"learned_fast"})
+    assert {p.stem for p in (CONF / "protocol").glob("*.json")} == set(SWEPT) | {LEARNED}
 
 
-@pytest.mark.parametrize("name", LEARNED)
-def test_learned_knobs_are_the_validation_choices(name: str) -> None:
-    record = _record(name)
-    cfg = OmegaConf.load(CONF / "estimator" / "learned.yaml")
+def _learned_knobs(name: str) -> dict:
+    cfg = OmegaConf.to_container(OmegaConf.load(CONF / "estimator" / f"{name}.yaml"))
+    return {k: v for k, v in cfg.items() if k not in ("_target_", "name", "ckpt")}
+
+
+def test_learned_knobs_are_the_validation_choices() -> None:
+    record = _record(LEARNED)
     assert record["estimator"] == "learned" and record["split"] == "val"
-    assert record["preset"] == "synthetic_hard" and record["num_pairs"] >= 200
+    assert record["preset"] == "synthetic_hard" and record["num_pairs"] >= 500
     assert record["command"].startswith("python scripts/sweep_threshold.py --estimator learned")
-    swept = {key for row in record["rows"] for key in row["settings"]}
-    assert set(record["chosen"]) == swept
+    assert f"--out conf/protocol/{LEARNED}.json" in record["command"]
+    knobs = _learned_knobs("learned")
     for key, value in record["chosen"].items():
-        assert cfg[key] == value, f"learned.yaml {key}={cfg[key]}, {name}.json chose {value}"
-    grid = record["command"].split("--grid ")[1].split(" --")[0]
-    assert grid.strip('"') in (CONF / "estimator" / "learned.yaml").read_text()
+        assert knobs[key] == value, f"learned.yaml {key}={knobs[key]}, the sweep chose {value}"
+    assert record["command"] in (CONF / "estimator" / "learned.yaml").read_text()
+    sweep = _sweep_module()
+    assert record["chosen"] == sweep.choose_fastest(record["rows"], None,
+                                                    record["tolerance"])["settings"]
+
+
+def test_the_speed_preset_is_the_fastest_setting_near_the_best() -> None:
+    record = _record(LEARNED)
+    fast = _sweep_module().choose_fastest(record["rows"], None, FAST_TOLERANCE)["settings"]
+    knobs = _learned_knobs("learned_fast")
+    defaults = _learned_knobs("learned")
+    assert {**defaults, **knobs} == {**defaults, **fast}
+    assert set(knobs) <= set(fast), "learned_fast.yaml writes only what it changes"
 
 
 @pytest.mark.parametrize("name", sorted(SWEPT))
@@ -88,18 +103,6 @@ def test_settings_name_a_missing_attribute() -> None:
 
     est = build("lsq")
     assert est.settings() == {}
-    est.reported = ("head.eval_iterations",)
-    with pytest.raises(AttributeError, match="'lsq' reports 'head.eval_iterations'"):
+    est.reported = ("head.iterations",)
+    with pytest.raises(AttributeError, match="'lsq' reports 'head.iterations'"):
         est.settings()
-
-
-def test_the_speed_preset_is_at_least_as_accurate_as_its_reference() -> None:
-    """conf/protocol/learned_fast.json (benchmarks/estimators.py's default variant row)."""
-    record = _record("learned_fast")
-    assert record["split"] == "val" and record["reference"] is not None
-    rows = {json.dumps(r["settings"], sort_keys=True): r for r in record["rows"]}
-    chosen = rows[json.dumps(record["chosen"], sort_keys=True)]
-    reference = rows[json.dumps(record["reference"], sort_keys=True)]
-    assert chosen["auc@5"] >= reference["auc@5"]
-    assert chosen["ms_per_pair"] == min(r["ms_per_pair"] for r in record["rows"]
-                                        if r["auc@5"] >= reference["auc@5"])

@@ -3,7 +3,6 @@ its constructor's signature."""
 
 from __future__ import annotations
 
-import importlib.util
 import inspect
 from collections.abc import Iterator
 from pathlib import Path
@@ -14,6 +13,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+from optional_extras import needs_extra
 
 import twoview  # noqa: F401  (registers the resolvers the configs use)
 from twoview.estimators import ESTIMATORS, requires_checkpoint
@@ -23,10 +23,10 @@ CONF = Path(__file__).resolve().parents[2] / "conf"
 # benchmark, callbacks and logger, one level down); the groups left out are global overlays
 # (experiment, stage, debug, hparams_search), paths and hydra
 CONSTRUCTOR_GROUPS = ("benchmark", "callbacks", "data", "estimator", "logger", "loss",
-                      "match_loss", "matcher", "model", "model/init", "module", "solver",
+                      "match_loss", "matcher", "model", "model/start", "module", "solver",
                       "trainer")
-# options that are deliberately no constructor: eval.py's data paths, the paper's F_0 (null)
-NOT_CONSTRUCTORS = {"data/paths", "model/init/none"}
+# options that are deliberately no constructor: eval.py's data paths
+NOT_CONSTRUCTORS = {"data/paths"}
 HYDRA_KEYS = {"_target_", "_recursive_", "_convert_", "_partial_"}
 # where a target's **kwargs go, when it is not a classmethod forwarding them to its class
 KWARGS_GO_TO = {"twoview.data.SyntheticTwoView": "twoview.data.synthetic.SyntheticConfig"}
@@ -75,8 +75,8 @@ def test_default_job_is_the_group_defaults() -> None:
     """python train.py runs no experiment: its settings are those of the group options."""
     cfg = _compose("train", [])
     choices = cfg.hydra.runtime.choices
-    assert choices.experiment is None and choices["model/init"] == "guided"
-    for group in ("model", "model/init", "solver", "loss", "module", "trainer", "data"):
+    assert choices.experiment is None and choices["model/start"] == "guided"
+    for group in ("model", "model/start", "solver", "loss", "module", "trainer", "data"):
         node = OmegaConf.select(cfg, group.replace("/", "."))
         option = OmegaConf.load(CONF / group / f"{choices[group]}.yaml")
         for key in option:
@@ -93,7 +93,7 @@ def test_default_train_config_instantiates() -> None:
     module = instantiate(cfg.module)
     datamodule = instantiate(cfg.data)
     assert module.head.iterations == cfg.model.iterations
-    assert type(module.head.init).__name__ == "GuidedHypothesisInit"
+    assert type(module.head.init).__name__ == "GuidedStart"
     assert module.head.init.num_hypotheses == cfg.model.init.num_hypotheses
     assert datamodule.hparams.batch_size == cfg.data.batch_size
     for name in ("model_checkpoint", "lr_monitor"):
@@ -238,8 +238,7 @@ CLUSTER_SETTINGS = {
 JOB_SETTINGS = {"name", "submitit_folder", "stderr_to_stdout"}
 
 
-@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-                    reason="hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
+@needs_extra("slurm")
 def test_slurm_and_submitit_local_launchers_differ_only_in_cluster_settings() -> None:
     slurm, local = (OmegaConf.to_container(_compose("train", [f"hydra/launcher={name}"])
                                            .hydra.launcher, resolve=False)

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from twoview import demo
 from twoview.estimators import ESTIMATORS
@@ -109,9 +110,48 @@ def test_demo_runs_a_trained_head_and_refuses_a_foreign_tau_schema(
     conf = Path(__file__).resolve().parents[2] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         cfg = compose(config_name="train", overrides=[
-            "model.g_init.widths=[8]", "model.g_ref.widths=[8]", "model.init=null"])
+            "model.g_init.widths=[8]", "model.g_ref.widths=[8]", "model/start=eight_point"])
     ckpt = save_checkpoint(GeometryHeadModule(model=cfg.module.model, loss=cfg.module.loss),
                            tmp_path / "head.ckpt")
     with pytest.raises(SystemExit, match="^demo: .*tau"):
         demo.main(["--estimator", "learned", "--ckpt", str(ckpt),
                    "--png", str(tmp_path / "b.png")])
+
+
+def test_the_demo_draws_the_returned_pose() -> None:
+    """The demo's F, inliers and epipolar lines come from the estimate whose error it prints:
+    with the learned estimator's pose steps, the pose's F (not the start's)."""
+    from twoview.data import SYNTHETIC_TAU_SCHEMA, SyntheticTwoView
+    from twoview.estimators import build
+    from twoview.geometry import fundamental_from_essential, skew
+    from twoview.models import INIT_CHANNELS, REF_CHANNELS, GeometryHead, IHLSSolver, WeightNet
+    from twoview.models.matchers import Matches
+
+    item = SyntheticTwoView("synthetic_hard", seed=0, num_pairs=1)[0]
+    n = int(item["mask"].sum())
+
+    class PairMatcher:
+        def __call__(self, image0, image1):
+            return Matches(item["x0"][:n].float(), item["x1"][:n].float(),
+                           torch.zeros(n, dtype=torch.int64), item["tau"][:n].float(),
+                           tau_schema=SYNTHETIC_TAU_SCHEMA)
+
+    torch.manual_seed(0)
+    head = GeometryHead(WeightNet(INIT_CHANNELS, (8,)), WeightNet(REF_CHANNELS, (8,)),
+                        IHLSSolver(max_iters=20), iterations=1)
+    est = build("learned", head=head, start="poselib", schedule=["pose", "pose"])
+    image = np.zeros((48, 64), dtype=np.uint8)
+    K0, K1 = item["K0"].double().numpy(), item["K1"].double().numpy()
+    out = demo.run_demo(image, image, K0, K1, estimator=est, matcher=PairMatcher())
+    assert out["success"]
+    E = skew(torch.as_tensor(out["t"])[None]) @ torch.as_tensor(out["R"])[None]
+    F = fundamental_from_essential(E, torch.as_tensor(K0)[None], torch.as_tensor(K1)[None])[0]
+    F = (F / F.norm()).numpy()
+    F *= np.sign(F.flat[np.abs(F).argmax()])
+    np.testing.assert_allclose(out["F"], F, atol=1e-10)
+    start_only = build("learned", head=head, start="poselib", schedule=[]).estimate_batch(
+        {"x0": item["x0"][None, :n].double(), "x1": item["x1"][None, :n].double(),
+         "tau": item["tau"][None, :n], "mask": torch.ones(1, n, dtype=torch.bool),
+         "K0": item["K0"][None].double(), "K1": item["K1"][None].double()})[0]
+    assert not np.allclose(np.abs(start_only.F / np.linalg.norm(start_only.F)),
+                           np.abs(out["F"]), atol=1e-6)

@@ -107,7 +107,7 @@ def test_gumbel_topk_khot(padded):
 @pytest.mark.parametrize("kind", ["dfe", "gradransac"])
 def test_gradients_reach_the_networks(padded, kind):
     head = _dfe() if kind == "dfe" else _grad()
-    loss = TwoViewLoss() if kind == "dfe" else ExpectedTwoViewLoss()
+    loss = TwoViewLoss(lambda_cls=0.0) if kind == "dfe" else ExpectedTwoViewLoss()
     out = _run(head, padded)
     total, _ = loss(out["F"], padded, valid=out["converged"], weights=out["weights"])
     total.backward()
@@ -121,7 +121,7 @@ def test_gradients_reach_the_networks(padded, kind):
 def test_expected_loss_uniform_equals_plain_mean(padded):
     """With a huge temperature q is uniform and the expectation is TwoViewLoss's mean."""
     out = _run(_grad(hyps=4), padded)
-    plain, _ = TwoViewLoss()(out["F"], padded)
+    plain, _ = TwoViewLoss(lambda_cls=0.0)(out["F"], padded)  # ExpectedTwoViewLoss's default
     expected, _ = ExpectedTwoViewLoss(score_temperature=1e9)(out["F"], padded)
     torch.testing.assert_close(expected, plain)
 

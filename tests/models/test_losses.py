@@ -60,8 +60,15 @@ class TestAngles:
 
 
 class TestTwoViewLoss:
+    """The paper's L_twg: the inlier BCE off (lambda_cls=0; the default, 1, adds it)."""
+
+    def test_the_default_adds_the_inlier_bce(self, batch):
+        assert TwoViewLoss().lambda_cls == 1.0
+        with pytest.raises(ValueError, match="weights: required"):
+            TwoViewLoss()([batch["F_gt"]], batch)
+
     def test_zero_at_ground_truth(self, batch):
-        loss = TwoViewLoss()
+        loss = TwoViewLoss(lambda_cls=0.0)
         total, logs = loss([_f_gt64(batch), batch["F_gt"]], batch)
         assert float(total.detach()) < 1e-6
         assert float(logs["loss/epi"]) < 1e-6
@@ -74,7 +81,7 @@ class TestTwoViewLoss:
         F = _f_gt64(batch)
         F = F + 1e-3 * F.abs().amax((-2, -1), keepdim=True) * torch.randn_like(F)
         clamp = 5.0
-        total, logs = TwoViewLoss(lambda_epi=1e-3, epi_clamp=clamp)([F], batch)
+        total, logs = TwoViewLoss(lambda_epi=1e-3, epi_clamp=clamp, lambda_cls=0.0)([F], batch)
         assert float(logs["loss/pose"]) > 1e-3
         d2 = sampson_distance(batch["x0_gt"].double(), batch["x1_gt"].double(), F, squared=True)
         epi = d2.clamp_max(clamp**2).mean(-1).mean()
@@ -84,7 +91,7 @@ class TestTwoViewLoss:
 
     def test_finite_gradient_at_exact_ground_truth(self, batch):
         F = _f_gt64(batch).requires_grad_(True)
-        total, _ = TwoViewLoss()([F], batch)
+        total, _ = TwoViewLoss(lambda_cls=0.0)([F], batch)
         total.backward()
         assert bool(torch.isfinite(F.grad).all())
 
@@ -92,7 +99,7 @@ class TestTwoViewLoss:
         torch.manual_seed(3)
         F = _f_gt64(batch) * (1 + 0.01 * torch.randn(3, 3, 3, dtype=torch.float64))
         F.requires_grad_(True)
-        loss = TwoViewLoss()
+        loss = TwoViewLoss(lambda_cls=0.0)
         (g,) = torch.autograd.grad(loss([F], batch)[0], F)
         direction = F.detach() * torch.randn_like(F)  # relative perturbation of every entry
         h = 1e-6
@@ -101,7 +108,7 @@ class TestTwoViewLoss:
         assert (plus - minus) / (2 * h) == pytest.approx(float((g * direction).sum()), rel=1e-4)
 
     def test_bad_pairs_are_masked_and_counted(self, batch):
-        loss = TwoViewLoss()
+        loss = TwoViewLoss(lambda_cls=0.0)
         torch.manual_seed(2)
         F = _f_gt64(batch) * (1 + 0.01 * torch.randn(3, 3, 3, dtype=torch.float64))
         F_nan = F.clone()
@@ -121,14 +128,14 @@ class TestTwoViewLoss:
 
     def test_all_bad_gives_graph_connected_zero(self, batch):
         F = torch.full((3, 3, 3), float("nan"), dtype=torch.float64, requires_grad=True)
-        total, logs = TwoViewLoss()([F], batch, torch.tensor([True, False, True]))
+        total, logs = TwoViewLoss(lambda_cls=0.0)([F], batch, torch.tensor([True, False, True]))
         assert float(total.detach()) == 0.0 and total.requires_grad
         assert float(logs["n_bad_pairs"]) == 3
         total.backward()
         assert bool((F.grad == 0).all())
 
     def test_guards(self, batch):
-        loss = TwoViewLoss()
+        loss = TwoViewLoss(lambda_cls=0.0)
         with pytest.raises(ValueError, match="F_list"):
             loss([], batch)
         with pytest.raises(ValueError, match="valid"):
@@ -154,7 +161,7 @@ def test_overfit_one_batch():
         iterations=2,
         residual_clamp=10.0,
     )
-    loss = TwoViewLoss()
+    loss = TwoViewLoss(lambda_cls=0.0)
     opt = torch.optim.Adam(head.parameters(), lr=1e-3)
     history = []
     for _ in range(60):

@@ -163,7 +163,7 @@ class TestGradients:
         head = _head(2, mode)
         out = _run(head, b)
         assert bool(out["converged"].all())
-        total, _ = TwoViewLoss()(out["F"], b, out["converged"])
+        total, _ = TwoViewLoss(lambda_cls=0.0)(out["F"], b, out["converged"])
         total.backward()
         for name, param in head.named_parameters():
             assert param.grad is not None, name
@@ -176,7 +176,7 @@ class TestGradients:
         b = _batch(2, num_matches=(64, 64), outlier_ratio=(0.1, 0.2))
         b = {k: v.double() if torch.is_tensor(v) and v.is_floating_point() else v
              for k, v in b.items()}  # fmt: skip
-        loss = TwoViewLoss(lambda_epi=0.0)
+        loss = TwoViewLoss(lambda_epi=0.0, lambda_cls=0.0)
         grads = {}
         for backward in ("implicit", "unrolled"):
             head = _head(1, backward=backward, max_iters=3000, tol=1e-13).double().eval()

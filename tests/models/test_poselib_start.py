@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_hypothesis_init import _frame, _inlier_error, _pair_with_second_motion
+from test_guided_start import _frame, _inlier_error, _pair_with_second_motion, _start
 
 from twoview.data import SyntheticTwoView, collate_pairs
 from twoview.geometry import weighted_eight_point
@@ -27,14 +27,14 @@ K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=f64)[None]
 def _run(start: PoseLibStart, p: dict, gamma: torch.Tensor | None = None):
     c0, c1, T0, T1 = _frame(p)
     g = p["gamma"] if gamma is None else gamma
-    Fc, inl = start(c0, c1, T0, T1, p["x0"], p["x1"], g, p["mask"], K0=K, K1=K)
+    Fc, inl = _start(start, c0, c1, T0, T1, p["x0"], p["x1"], g, p["mask"], K0=K, K1=K)
     return T1.mT @ Fc @ T0, inl, (c0, c1, g)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_start_rejects_a_second_motion(seed: int) -> None:
     p = _pair_with_second_motion(seed)
-    F, inl, _ = _run(PoseLibStart(threshold_px=2.0), p)
+    F, inl, _ = _run(PoseLibStart(threshold_px=2.0, min_weight=0.0), p)
     assert _inlier_error(p, weighted_eight_point(p["x0"], p["x1"], p["gamma"])) > 2.0
     assert _inlier_error(p, F) < 0.8
     true = p["inlier"][0]
@@ -45,7 +45,7 @@ def test_start_rejects_a_second_motion(seed: int) -> None:
 def test_gamma_sets_the_prosac_order_and_min_weight_the_candidates() -> None:
     p = _pair_with_second_motion(5)
     start = PoseLibStart(threshold_px=2.0, max_iterations=20, min_iterations=20,
-                         refine_iterations=0)
+                         min_weight=0.0, refine_iterations=0)
     # the first PROSAC samples come from the best-ranked matches: ranking the second motion
     # first makes PoseLib return that motion
     g = torch.full_like(p["gamma"], 0.5)
@@ -60,7 +60,7 @@ def test_gamma_sets_the_prosac_order_and_min_weight_the_candidates() -> None:
 
 def test_matches_poselib_on_the_same_ordered_matches() -> None:
     p = _pair_with_second_motion(6)
-    start = PoseLibStart(threshold_px=2.0)
+    start = PoseLibStart(threshold_px=2.0, min_weight=0.0, max_iterations=1000)
     F, inl, _ = _run(start, p)
     order = np.argsort(-p["gamma"][0].numpy(), kind="stable")
     R, t, ref_inl, _ = relative_pose(p["x0"][0].numpy()[order], p["x1"][0].numpy()[order],
@@ -90,7 +90,8 @@ def test_too_few_valid_matches_fall_back_to_the_weighted_eight_point() -> None:
     p["mask"][0, 4:] = False
     g = p["gamma"] * p["mask"]
     c0, c1, T0, T1 = _frame(p)
-    Fc, inl = PoseLibStart()(c0, c1, T0, T1, p["x0"], p["x1"], g, p["mask"], K0=K, K1=K)
+    Fc, inl = _start(PoseLibStart(), c0, c1, T0, T1, p["x0"], p["x1"], g, p["mask"], K0=K,
+                     K1=K)
     ref = weighted_eight_point(c0, c1, g)
     assert torch.allclose(Fc, ref / ref.flatten(1).norm(dim=1)[:, None, None])
     assert not bool(inl.any())
@@ -100,24 +101,28 @@ def test_needs_intrinsics_and_valid_arguments() -> None:
     p = _pair_with_second_motion(8)
     c0, c1, T0, T1 = _frame(p)
     with pytest.raises(ValueError, match="K0 and K1"):
-        PoseLibStart()(c0, c1, T0, T1, p["x0"], p["x1"], p["gamma"], p["mask"])
+        _start(PoseLibStart(), c0, c1, T0, T1, p["x0"], p["x1"], p["gamma"], p["mask"])
     for kwargs in (dict(threshold_px=0.0), dict(max_iterations=0), dict(min_weight=1.0),
-                   dict(min_iterations=5, max_iterations=2)):
+                   dict(min_iterations=5, max_iterations=2), dict(min_candidates=4)):
         with pytest.raises(ValueError):
             PoseLibStart(**kwargs)
 
 
-def test_head_uses_the_start_for_one_call() -> None:
+def test_a_head_trains_and_validates_with_its_start() -> None:
+    """model/start=poselib: the head's F_0 is PoseLib's; gamma_0 does not depend on it."""
     ds = SyntheticTwoView("synthetic_hard", num_pairs=2)
     b = collate_pairs([ds[0], ds[1]])
-    head = GeometryHead(g_init=WeightNet(INIT_CHANNELS, widths=(16, 16)),
-                        g_ref=WeightNet(REF_CHANNELS, widths=(16, 16)), solver=IHLSSolver(),
-                        iterations=1).eval()
+
+    def head(start):
+        torch.manual_seed(0)
+        return GeometryHead(g_init=WeightNet(INIT_CHANNELS, widths=(16, 16)),
+                            g_ref=WeightNet(REF_CHANNELS, widths=(16, 16)),
+                            solver=IHLSSolver(), iterations=1, start=start).eval()
+
     args = (b["x0"].double(), b["x1"].double(), b["tau"].float(), b["mask"],
             b["K0"].double(), b["K1"].double())
     with torch.no_grad():
-        own = head(*args)
-        started = head(*args, start=PoseLibStart())
-    assert head.init is None
+        own = head(None)(*args)
+        started = head(PoseLibStart())(*args)
     assert not torch.allclose(own["F"][0], started["F"][0])
     assert torch.allclose(own["weights"][0], started["weights"][0])

@@ -109,7 +109,7 @@ def test_matched_pairs_carry_the_matcher_schema() -> None:
 
 
 def _module(tau: list[str] | None) -> GeometryHeadModule:
-    overrides = ["model.g_init.widths=[8]", "model.g_ref.widths=[8]", "model.init=null"]
+    overrides = ["model.g_init.widths=[8]", "model.g_ref.widths=[8]", "model/start=eight_point"]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(config_name="train", overrides=overrides)
     model = OmegaConf.to_container(cfg.module.model, resolve=True)

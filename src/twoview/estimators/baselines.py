@@ -1,8 +1,8 @@
 """Learned baselines in the estimator slot: ``dfe`` and ``gradransac``.
 
 * ``dfe``: a trained :class:`twoview.models.baselines.DFEHead` run by
-  :class:`~twoview.estimators.learned.LearnedEstimator` (it works for any head with the
-  GeometryHead contract); the pose comes from the final F_M, the final softmax weights
+  :class:`~twoview.estimators.heads.ForwardHeadEstimator` (any head with the GeometryHead
+  forward contract); the pose comes from the final F_M, the final softmax weights
   times the number of valid matches (mean 1) voting above ``inlier_threshold``.
 * ``gradransac``: the importance scorer of a trained
   :class:`twoview.models.baselines.GradRansacHead`, then MAGSAC++ at inference, as in
@@ -30,7 +30,7 @@ from torch import nn
 
 from twoview.estimators.base import Estimator, EstimatorResult, register
 from twoview.estimators.checkpoints import head_from_checkpoint
-from twoview.estimators.learned import LearnedEstimator
+from twoview.estimators.heads import ForwardHeadEstimator
 from twoview.estimators.opencv import (
     essential_to_fundamental,
     normalize_by_intrinsics,
@@ -81,7 +81,7 @@ def build_dfe(
     ckpt: str | Path | None = None, head: nn.Module | None = None,
     device: str | torch.device = "cpu", inlier_threshold: float = 0.5,
     polish_iterations: int = 0,
-) -> LearnedEstimator:
+) -> ForwardHeadEstimator:
     """Registry factory: ``build("dfe", ckpt=PATH)`` or ``build("dfe", head=module)``.
 
     ``inliers`` of the results are the final DFE weights times the number of valid matches
@@ -94,8 +94,8 @@ def build_dfe(
         FileNotFoundError: if ``ckpt`` does not exist.
     """
     net, _ = load_head("dfe", ckpt, head, device)
-    est = LearnedEstimator(_SoftmaxVoteHead(net), device=device, inlier_threshold=inlier_threshold,
-                           polish_iterations=polish_iterations)
+    est = ForwardHeadEstimator(_SoftmaxVoteHead(net), inlier_threshold=inlier_threshold,
+                               polish_iterations=polish_iterations)
     est.name = "dfe"
     if ckpt is not None:
         est.checkpoint = str(ckpt)

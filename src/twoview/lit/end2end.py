@@ -11,7 +11,7 @@ from torch import Tensor
 
 from twoview.estimators.checkpoints import head_state_dict
 from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
-from twoview.metrics import PoseAUC, final_pose_errors, match_precision
+from twoview.metrics import match_precision
 from twoview.models.matchers.base import Matches, pad_matches
 from twoview.models.matchers.loftr_supervision import coarse_supervision
 
@@ -42,17 +42,14 @@ class EndToEndModule(PoseAUCLogging):
         weight_decay: Adam weight decay.
         warmup_steps: linear warm-up length in optimizer steps.
         max_matches: cap on the matches per pair fed to the head.
-        inlier_threshold: final weights above this vote in the cheirality check at eval.
-        polish_iterations: Levenberg-Marquardt steps of the pose polish at eval (weighted,
-            Cauchy-robust pixel Sampson error on the 5-DoF pose, weights = final gamma;
-            :func:`twoview.geometry.refine_pose`); 0 reports the unpolished pose.
-        polish_kernel_px: Cauchy scale of that polish in pixels (None: plain least squares).
         epipolar_threshold: match-precision threshold (see MatcherModule).
         matcher_weights: optional checkpoint loaded into the matcher at construction (an
             official LoFTR checkpoint or a MatcherModule checkpoint).
         head_weights: optional GeometryHeadModule / EndToEndModule checkpoint whose
             ``head.*`` weights initialise the head (stage 3 starts from stage 2).
         depth_tol: relative depth-consistency tolerance of the coarse supervision.
+        estimator: knobs of the deployed estimator that validation scores on the matches
+            (see :class:`~twoview.lit.common.PoseAUCLogging`); None: its defaults.
     """
 
     def __init__(
@@ -67,13 +64,11 @@ class EndToEndModule(PoseAUCLogging):
         weight_decay: float = 0.0,
         warmup_steps: int = 0,
         max_matches: int = 2048,
-        inlier_threshold: float = 0.5,
         epipolar_threshold: float = 5e-4,
         matcher_weights: str | None = None,
         head_weights: str | None = None,
         depth_tol: float = 0.2,
-        polish_iterations: int = 10,
-        polish_kernel_px: float | None = 1.0,
+        estimator: dict | DictConfig | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters({
@@ -81,10 +76,9 @@ class EndToEndModule(PoseAUCLogging):
             "match_loss": plain(match_loss), "lambda_match": lambda_match,
             "freeze_matcher": freeze_matcher, "lr": lr, "weight_decay": weight_decay,
             "warmup_steps": warmup_steps, "max_matches": max_matches,
-            "inlier_threshold": inlier_threshold, "epipolar_threshold": epipolar_threshold,
+            "epipolar_threshold": epipolar_threshold,
             "matcher_weights": matcher_weights, "head_weights": head_weights,
-            "depth_tol": depth_tol, "polish_iterations": polish_iterations,
-            "polish_kernel_px": polish_kernel_px,
+            "depth_tol": depth_tol, "estimator": plain(estimator),
         })
         self.matcher = instantiate(self.hparams.matcher)
         if matcher_weights:
@@ -102,8 +96,7 @@ class EndToEndModule(PoseAUCLogging):
             self.matcher.requires_grad_(False)
         else:  # built in inference mode; Lightning keeps a module's mode at fit start
             self.matcher.train()
-        self.val_auc = PoseAUC()
-        self.test_auc = PoseAUC()
+        self._init_metrics()
 
     def train(self, mode: bool = True) -> EndToEndModule:
         super().train(mode)
@@ -165,15 +158,7 @@ class EndToEndModule(PoseAUCLogging):
         self.log("train/solver_iters", out["iterations"].double().mean(), batch_size=size)
         return total
 
-    def pose_errors(self, batch: dict[str, Any], matches: dict[str, Tensor],
-                    out: dict[str, Any]) -> tuple[Tensor, Tensor]:
-        """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
-        hp = self.hparams
-        return final_pose_errors(out, matches, batch, hp.inlier_threshold, MIN_MATCHES,
-                                 polish_iterations=hp.polish_iterations,
-                                 polish_kernel_px=hp.polish_kernel_px)
-
-    def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
+    def _eval_step(self, batch: dict[str, Any], stage: str) -> None:
         size = batch["image0"].shape[0]
         matches = self.infer_matches(batch)
         out = self._head(batch, matches)
@@ -185,8 +170,7 @@ class EndToEndModule(PoseAUCLogging):
         self.log(f"{stage}/precision", precision.mean(), batch_size=size, sync_dist=True)
         self.log(f"{stage}/num_matches", counts.double().mean(), batch_size=size,
                  sync_dist=True)
-        err_R, err_t = self.pose_errors(batch, matches, out)
-        metric.update(err_R, err_t, list(batch["pair_id"]))
+        self._score(stage, batch, matches, out, self.matcher.tau_schema)
 
     def configure_optimizers(self) -> dict[str, Any]:
         params = [p for p in self.parameters() if p.requires_grad]

@@ -9,7 +9,6 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 from twoview.lit.common import PoseAUCLogging, optimizer_with_warmup, plain
-from twoview.metrics import PoseAUC, final_pose_errors
 
 MODEL_KEYS = ("x0", "x1", "tau", "mask", "K0", "K1")
 
@@ -27,35 +26,30 @@ class GeometryHeadModule(PoseAUCLogging):
         lr: Adam learning rate.
         weight_decay: Adam weight decay.
         warmup_steps: linear learning-rate warm-up length in optimizer steps (0 = off).
-        inlier_threshold: final weights above this vote in the cheirality check at eval.
-        polish_iterations: Levenberg-Marquardt steps of the pose polish at eval (weighted,
-            Cauchy-robust pixel Sampson error on the 5-DoF pose, weights = final gamma;
-            :func:`twoview.geometry.refine_pose`); 0 reports the unpolished pose.
-        polish_kernel_px: Cauchy scale of that polish in pixels (None: plain least squares).
+        estimator: knobs of the deployed estimator that validation scores (see
+            :class:`~twoview.lit.common.PoseAUCLogging`), e.g. ``{"schedule": ["ihls"]}``;
+            None: ``conf/estimator/learned.yaml``'s defaults (``dfe`` / ``gradransac`` for
+            those heads).
     """
 
     def __init__(
         self,
         model: dict | DictConfig,
         loss: dict | DictConfig,
-        lr: float = 1e-4,
+        lr: float = 1e-3,
         weight_decay: float = 0.0,
         warmup_steps: int = 0,
-        inlier_threshold: float = 0.5,
-        polish_iterations: int = 10,
-        polish_kernel_px: float | None = 1.0,
+        estimator: dict | DictConfig | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters({
             "model": plain(model), "loss": plain(loss), "lr": lr,
             "weight_decay": weight_decay, "warmup_steps": warmup_steps,
-            "inlier_threshold": inlier_threshold, "polish_iterations": polish_iterations,
-            "polish_kernel_px": polish_kernel_px,
+            "estimator": plain(estimator),
         })
         self.head = instantiate(self.hparams.model)
         self.loss = instantiate(self.hparams.loss)
-        self.val_auc = PoseAUC()
-        self.test_auc = PoseAUC()
+        self._init_metrics()
 
     def forward(self, batch: dict[str, Any]) -> dict[str, Any]:
         return self.head(*(batch[k] for k in MODEL_KEYS), tau_schema=batch.get("tau_schema"))
@@ -76,17 +70,9 @@ class GeometryHeadModule(PoseAUCLogging):
         total, _ = self._shared_step(batch, "train")
         return total
 
-    def pose_errors(self, batch: dict[str, Any], out: dict[str, Any]) -> tuple[Tensor, Tensor]:
-        """(err_R, err_t) in degrees of the final estimate, each (B,); inf on failure."""
-        hp = self.hparams
-        return final_pose_errors(out, batch, batch, hp.inlier_threshold,
-                                 polish_iterations=hp.polish_iterations,
-                                 polish_kernel_px=hp.polish_kernel_px)
-
-    def _eval_step(self, batch: dict[str, Any], stage: str, metric: PoseAUC) -> None:
+    def _eval_step(self, batch: dict[str, Any], stage: str) -> None:
         _, out = self._shared_step(batch, stage)
-        err_R, err_t = self.pose_errors(batch, out)
-        metric.update(err_R, err_t, list(batch["pair_id"]))
+        self._score(stage, batch, batch, out, batch.get("tau_schema"))
 
     def configure_optimizers(self) -> dict[str, Any]:
         return optimizer_with_warmup(self.parameters(), "adam", self.hparams.lr,

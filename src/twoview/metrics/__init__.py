@@ -1,10 +1,9 @@
-"""Evaluation metrics: relative-pose AUC (LoFTR / SuperGlue protocol), the pose errors of a
-geometry head's final estimate, the epipolar precision of matches, and AUROC."""
+"""Evaluation metrics: relative-pose AUC (LoFTR / SuperGlue protocol), the epipolar precision
+of matches, and AUROC."""
 
 from twoview.metrics.auroc import binary_auroc, channel_auroc
 from twoview.metrics.epipolar import epipolar_errors, match_precision
-from twoview.metrics.head_pose import final_pose_errors
 from twoview.metrics.pose_auc import PoseAUC, hash_pair_ids, pose_auc, pose_error
 
-__all__ = ["PoseAUC", "binary_auroc", "channel_auroc", "epipolar_errors", "final_pose_errors",
-           "hash_pair_ids", "match_precision", "pose_auc", "pose_error"]
+__all__ = ["PoseAUC", "binary_auroc", "channel_auroc", "epipolar_errors", "hash_pair_ids",
+           "match_precision", "pose_auc", "pose_error"]

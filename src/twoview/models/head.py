@@ -1,4 +1,4 @@
-"""The learned geometry head of IHLS: g_init + weighted 8-point, then M x (g_ref + IHLS).
+"""The learned geometry head of IHLS: g_init + a start F_0, then M x (g_ref + IHLS).
 
 All geometry runs in float64 in a per-pair working frame c = T x (homogeneous):
 
@@ -23,12 +23,13 @@ from twoview.geometry import (
     normalize_points,
     project_rank2,
     symmetric_epipolar_distance,
-    weighted_eight_point,
 )
+from twoview.models.frame import HeadFrame, StartFit
 from twoview.models.solver import IHLSSolver
+from twoview.models.start import EightPointStart
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
 from twoview.models.weightnet import WeightNet
-from twoview.ops import EpipolarRows
+from twoview.ops import EpipolarRows, IHLSResult
 
 __all__ = [
     "GeometryHead", "INIT_CHANNELS", "REF_CHANNELS", "check_matches", "hartley_features",
@@ -123,39 +124,39 @@ def hartley_features(x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, use_tau:
 
 
 class GeometryHead(nn.Module):
-    """Learned outlier-robust two-view geometry: F_0 from g_init, then M IHLS refinements.
+    """Learned outlier-robust two-view geometry: a start F_0, then M IHLS refinements.
 
-    Step 0: gamma_0 = g_init(c0, c1, tau) and F_0 = weighted 8-point with gamma_0.
-    Step m = 1..M: r = symmetric epipolar distance of the matches under F_{m-1} (pixels),
-    gamma_m = g_ref(c0, c1, tau, min(r, clamp) / clamp, gamma_{m-1}) (shared weights across
-    steps), A = the epipolar rows gamma_m kron(c1h, c0h) (zero at padding; the solver gets
-    them as ``EpipolarRows``), f = IHLS(A) started from the gamma-weighted least-squares
-    solution (or from F_{m-1} if ``solver.warm_start``),
-    F_m = de-normalise(project_rank2(f)). Gradients flow into both nets through the IHLS
-    backward, the 8-point solve and the residual input of g_ref.
+    The head exposes its parts, which :meth:`forward` (the training loop) and the learned
+    estimator's test-time schedule (``twoview.estimators.LearnedEstimator``) compose:
+
+    * :meth:`prepare`: the checked batch in the working frame (:class:`HeadFrame`);
+    * :meth:`start_weights`: gamma_0 = g_init(c0, c1, tau);
+    * :attr:`start`: F_0 from gamma_0 (:mod:`twoview.models.start`);
+    * :meth:`reweight`: gamma_m = g_ref(c0, c1, tau, min(r, clamp) / clamp, gamma_{m-1})
+      with r the symmetric epipolar distance (pixels) of the matches under a given F;
+    * :meth:`fit`: f = IHLS on the epipolar rows gamma_m kron(c1h, c0h), started from the
+      gamma-weighted least-squares solution (or from the previous estimate if
+      ``solver.warm_start``), projected to rank 2.
+
+    Gradients flow into both nets through the IHLS backward, the start's weighted fit (not
+    through a PoseLib search) and the residual input of g_ref.
 
     Args:
         g_init: weight net with ``in_channels == INIT_CHANNELS`` (8).
         g_ref: weight net with ``in_channels == REF_CHANNELS`` (10).
         solver: the IHLS solver of the refinement steps.
-        iterations: number M >= 0 of refinement steps.
+        iterations: number M >= 0 of refinement steps of :meth:`forward`.
         mode: "fundamental" (uncalibrated, Hartley frame) or "essential" (K-normalised frame;
-            K0, K1 required in ``forward``).
+            K0, K1 required).
         residual_clamp: clamp (pixels) of the symmetric epipolar distance fed to g_ref, which
             sees it rescaled to [0, 1].
         use_tau: feed the side features tau; when False they are replaced by zeros (the
             "no side features" ablation; channel counts stay the same).
-        eval_iterations: number of refinement steps in eval mode (validation, test, the
-            learned estimator); None uses ``iterations``. g_ref is shared across steps, so
-            running more steps at test time than in training is the same model, unrolled
-            further.
-        init: optional start module (:class:`~twoview.models.GuidedHypothesisInit`: F_0
-            from a gamma_0-guided hypothesize-and-verify search and a weighted 8-point fit
-            on its consensus set) instead of the weighted 8-point fit on all matches (None,
-            the paper's start).
+        start: the start module (``model/start``); None: :class:`EightPointStart`, the
+            paper's gamma_0-weighted 8-point fit.
         tau_schema: the 4 channel names of the tau this head reads (see
             :mod:`twoview.models.tau_schema`); None: the synthetic schema (also what a
-            checkpoint without it gets). ``forward`` refuses tau of another stated schema.
+            checkpoint without it gets). :meth:`prepare` refuses tau of another schema.
     """
 
     def __init__(
@@ -167,8 +168,7 @@ class GeometryHead(nn.Module):
         mode: Mode = "fundamental",
         residual_clamp: float = 25.0,
         use_tau: bool = True,
-        eval_iterations: int | None = None,
-        init: nn.Module | None = None,
+        start: nn.Module | None = None,
         tau_schema: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
@@ -180,8 +180,6 @@ class GeometryHead(nn.Module):
             raise ValueError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
         if iterations < 0:
             raise ValueError(f"iterations: must be >= 0, got {iterations}")
-        if eval_iterations is not None and eval_iterations < 0:
-            raise ValueError(f"eval_iterations: must be >= 0 or None, got {eval_iterations}")
         if mode not in ("fundamental", "essential"):
             raise ValueError(f"mode: must be 'fundamental' or 'essential', got {mode!r}")
         if not residual_clamp > 0:
@@ -193,96 +191,94 @@ class GeometryHead(nn.Module):
         self.mode = mode
         self.residual_clamp = float(residual_clamp)
         self.use_tau = bool(use_tau)
-        self.eval_iterations = None if eval_iterations is None else int(eval_iterations)
-        self.init = init
+        self.start = EightPointStart() if start is None else start
         self.tau_schema = resolve_tau_schema(tau_schema)
 
-    @property
-    def num_steps(self) -> int:
-        """Refinement steps M of the current mode (``eval_iterations`` in eval mode)."""
-        if not self.training and self.eval_iterations is not None:
-            return self.eval_iterations
-        return self.iterations
-
-    # ------------------------------------------------------------------ helpers
-    def _check(
-        self,
-        x0: Tensor,
-        x1: Tensor,
-        tau: Tensor,
-        mask: Tensor,
-        K0: Tensor | None,
-        K1: Tensor | None,
-    ) -> None:
-        check_matches(x0, x1, tau, mask)
-        b = x0.shape[0]
-        if self.mode == "essential":
-            for name, K in (("K0", K0), ("K1", K1)):
-                if K is None:
-                    raise ValueError(f"{name}: required in essential mode")
-                if tuple(K.shape) != (b, 3, 3):
-                    raise ValueError(f"{name}: expected shape ({b}, 3, 3), got {tuple(K.shape)}")
-
-    def _frame(
-        self, x0: Tensor, x1: Tensor, w: Tensor, K0: Tensor | None, K1: Tensor | None
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Working-frame points c0, c1 (B, N, 2) and transforms T0, T1 (B, 3, 3), float64."""
-        if self.mode == "essential":
-            assert K0 is not None and K1 is not None
-            T0 = torch.linalg.inv(K0.to(torch.float64))
-            T1 = torch.linalg.inv(K1.to(torch.float64))
-            return _apply_h(T0, x0), _apply_h(T1, x1), T0, T1
-        c0, T0 = normalize_points(x0, w)
-        c1, T1 = normalize_points(x1, w)
-        return c0, c1, T0, T1
-
-    def _to_pixels(self, Fc: Tensor, T0: Tensor, T1: Tensor) -> Tensor:
-        return _unit_frobenius(T1.mT @ Fc @ T0)
-
-    # ------------------------------------------------------------------ forward
-    def forward(
-        self,
-        x0: Tensor,
-        x1: Tensor,
-        tau: Tensor,
-        mask: Tensor,
-        K0: Tensor | None = None,
-        K1: Tensor | None = None,
-        *,
-        tau_schema: Any = None,
-        start: nn.Module | Tensor | None = None,
-        solve_last: bool = True,
-        steps: int | None = None,
-        gamma0: Tensor | None = None,
-    ) -> dict[str, Any]:
-        """Estimate the two-view geometry of a padded batch of matches.
+    # ------------------------------------------------------------------ parts
+    def prepare(
+        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor | None = None,
+        K1: Tensor | None = None, *, tau_schema: Any = None,
+    ) -> HeadFrame:
+        """Check a padded batch and move it to the working frame.
 
         Args:
             x0: (B, N, 2) pixel coordinates in view 0, N >= 8.
             x1: (B, N, 2) matching pixel coordinates in view 1.
             tau: (B, N, 4) side features of the matches.
             mask: (B, N) bool, True at valid (non-padded) matches.
-            K0: (B, 3, 3) intrinsics of view 0; required when ``mode == "essential"``.
-            K1: (B, 3, 3) intrinsics of view 1; required when ``mode == "essential"``.
+            K0, K1: (B, 3, 3) intrinsics; required in essential mode and by a calibrated
+                start.
             tau_schema: the channel names of ``tau`` (one tuple, or a list with one per
                 pair); None: not stated, not checked.
-            start: a start module that replaces the head's own ``init`` for this call (same
-                call contract, e.g. :class:`twoview.models.PoseLibStart` at test time), or
-                a given (B, 3, 3) F_0 in pixels (e.g. a polished pose's, to re-weight the
-                matches from its residuals); None: the head's ``init``.
-            solve_last: False skips the last IHLS solve: step M then only computes
-                gamma_M, so ``"F"`` (and ``"E"``) hold F_0 .. F_{M-1} (M entries; F_0 alone
-                when M = 0) and the per-solve outputs have M - 1 columns. For callers that
-                need the final weights but not F_M (the learned estimator's
-                ``polish_from="start"``).
-            steps: the refinement steps M of this call (>= 0); None: :attr:`num_steps`.
-            gamma0: (B, N) weights gamma_0 that replace g_init's, e.g. ``"weights"[0]`` of
-                an earlier call on the same matches (g_init is then not run); None: g_init.
+
+        Raises:
+            ValueError: malformed inputs, or a stated ``tau_schema`` that is not the head's.
+        """
+        check_matches(x0, x1, tau, mask)
+        b = x0.shape[0]
+        for name, K in (("K0", K0), ("K1", K1)):
+            if K is None and self.mode == "essential":
+                raise ValueError(f"{name}: required in essential mode")
+            if K is not None and tuple(K.shape) != (b, 3, 3):
+                raise ValueError(f"{name}: expected shape ({b}, 3, 3), got {tuple(K.shape)}")
+        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
+        f64 = torch.float64
+        m = mask != 0
+        zero = torch.zeros((), dtype=f64, device=x0.device)
+        # Padded entries never reach the geometry (even non-finite ones).
+        x0d = torch.where(m[..., None], x0.to(f64), zero)
+        x1d = torch.where(m[..., None], x1.to(f64), zero)
+        K0d = None if K0 is None else K0.to(f64)
+        K1d = None if K1 is None else K1.to(f64)
+        if self.mode == "essential":
+            T0, T1 = torch.linalg.inv(K0d), torch.linalg.inv(K1d)
+            c0, c1 = _apply_h(T0, x0d), _apply_h(T1, x1d)
+        else:
+            c0, T0 = normalize_points(x0d, m.to(f64))
+            c1, T1 = normalize_points(x1d, m.to(f64))
+        c0 = torch.where(m[..., None], c0, zero)
+        c1 = torch.where(m[..., None], c1, zero)
+        return HeadFrame(x0d, x1d, c0, c1, T0, T1, m, match_features(c0, c1, tau, m, self.use_tau),
+                         K0d, K1d)
+
+    def start_weights(self, frame: HeadFrame) -> Tensor:
+        """gamma_0 = g_init of the matches, (B, N) float64 in (0, 1), 0 at padding."""
+        return self.g_init(frame.features, frame.mask).to(torch.float64) * frame.valid
+
+    def reweight(self, frame: HeadFrame, F: Tensor, gamma: Tensor) -> Tensor:
+        """One g_ref step: the weights (B, N) from the residuals under the pixel F (B, 3, 3)
+        and the previous weights ``gamma`` (B, N)."""
+        r = symmetric_epipolar_distance(frame.x0, frame.x1, F.to(torch.float64))
+        r = torch.where(frame.mask, r.clamp_max(self.residual_clamp) / self.residual_clamp, 0.0)
+        feats = torch.cat([frame.features, r[..., None], gamma[..., None]], dim=-1)
+        return self.g_ref(feats, frame.mask).to(torch.float64) * frame.valid
+
+    def fit(self, frame: HeadFrame, gamma: Tensor, Fc: Tensor | None = None
+            ) -> tuple[Tensor, IHLSResult]:
+        """The IHLS fit with the weights ``gamma`` (B, N): the (B, 3, 3) rank-2, unit frame
+        matrix and the solver's result. ``Fc``: the previous frame estimate, the solver's
+        start when ``solver.warm_start``."""
+        f0 = Fc.detach().flatten(-2) if (self.solver.warm_start and Fc is not None) else None
+        res = self.solver(EpipolarRows(frame.c0, frame.c1, gamma), f0)
+        return _unit_frobenius(project_rank2(res.f.to(torch.float64).unflatten(-1, (3, 3)))), res
+
+    def to_pixels(self, frame: HeadFrame, Fc: Tensor) -> Tensor:
+        """The unit-Frobenius (B, 3, 3) pixel F of a frame matrix."""
+        return _unit_frobenius(frame.to_pixels(Fc))
+
+    # ------------------------------------------------------------------ training loop
+    def forward(
+        self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor | None = None,
+        K1: Tensor | None = None, *, tau_schema: Any = None,
+    ) -> dict[str, Any]:
+        """The training loop: the start, then M = :attr:`iterations` x (reweight, fit).
+
+        Args: see :meth:`prepare`.
 
         Returns:
             dict with
-            ``"F"``: list of M+1 (M = :attr:`num_steps`) (B, 3, 3) fundamental matrices in
-            pixels, x1^T F x0 = 0, unit Frobenius norm, dtype of ``x0``;
+            ``"F"``: list of M+1 (B, 3, 3) fundamental matrices in pixels, x1^T F x0 = 0,
+            unit Frobenius norm, dtype of ``x0``;
             ``"E"``: list of M+1 (B, 3, 3) unit-Frobenius essential matrices (rank 2, not
             projected to equal singular values) in essential mode, else None;
             ``"weights"``: list of M+1 (B, N) weights gamma_m in (0, 1), 0 at padding;
@@ -295,69 +291,20 @@ class GeometryHead(nn.Module):
         Raises:
             ValueError: malformed inputs, or a stated ``tau_schema`` that is not the head's.
         """
-        self._check(x0, x1, tau, mask, K0, K1)
-        check_tau_schema(self.tau_schema, tau_schema, self.use_tau)
-        f64 = torch.float64
-        m = mask != 0
-        w = m.to(f64)
-        zero = torch.zeros((), dtype=f64, device=x0.device)
-        # Padded entries never reach the geometry (even non-finite ones).
-        x0d = torch.where(m[..., None], x0.to(f64), zero)
-        x1d = torch.where(m[..., None], x1.to(f64), zero)
-        c0, c1, T0, T1 = self._frame(x0d, x1d, w, K0, K1)
-        c0 = torch.where(m[..., None], c0, zero)
-        c1 = torch.where(m[..., None], c1, zero)
-        base = match_features(c0, c1, tau, m, self.use_tau)  # (B, N, 8)
-
-        if gamma0 is None:
-            gamma = self.g_init(base, m).to(f64) * w
-        elif gamma0.shape != m.shape:
-            raise ValueError(f"gamma0: must be (B, N) = {tuple(m.shape)}; "
-                             f"got {tuple(gamma0.shape)}")
-        else:
-            gamma = gamma0.to(x0.device, f64) * w
-        init = self.init if start is None else start
-        if isinstance(init, Tensor):
-            if init.shape != (x0.shape[0], 3, 3):
-                raise ValueError(f"start: a given F_0 must be (B, 3, 3) = ({x0.shape[0]}, 3, 3);"
-                                 f" got {tuple(init.shape)}")
-            Fc = _unit_frobenius(torch.linalg.inv(T1).mT @ init.to(f64) @ torch.linalg.inv(T0))
-        elif init is None:
-            Fc = weighted_eight_point(c0, c1, gamma)
-        else:
-            Fc, _ = init(c0, c1, T0, T1, x0d, x1d, gamma, m, K0=K0, K1=K1)
-        frames, weights = [Fc], [gamma]
-        its, kkts, degs, convs = [], [], [], []
-        if steps is None:
-            steps = self.num_steps
-        elif int(steps) < 0:
-            raise ValueError(f"steps: must be >= 0 or None, got {steps}")
-        for step in range(steps):
-            F_prev = self._to_pixels(Fc, T0, T1)
-            r = symmetric_epipolar_distance(x0d, x1d, F_prev)
-            r = r.clamp_max(self.residual_clamp) / self.residual_clamp
-            r = torch.where(m, r, zero)
-            feats = torch.cat([base, r[..., None], gamma[..., None]], dim=-1)
-            gamma = self.g_ref(feats, m).to(f64) * w
-            if not solve_last and step == steps - 1:
-                weights.append(gamma)
-                break
-            f0 = Fc.detach().flatten(-2) if self.solver.warm_start else None
-            res = self.solver(EpipolarRows(c0, c1, gamma), f0)
-            Fc = _unit_frobenius(project_rank2(res.f.to(f64).unflatten(-1, (3, 3))))
+        frame = self.prepare(x0, x1, tau, mask, K0, K1, tau_schema=tau_schema)
+        gamma = self.start_weights(frame)
+        fit: StartFit = self.start(frame, gamma)
+        Fc = fit.Fc
+        frames, weights, results = [Fc], [gamma], []
+        for _ in range(self.iterations):
+            gamma = self.reweight(frame, self.to_pixels(frame, Fc), gamma)
+            Fc, res = self.fit(frame, gamma, Fc)
             frames.append(Fc)
             weights.append(gamma)
-            its.append(res.iterations)
-            kkts.append(res.kkt_residual)
-            degs.append(res.degenerate)
-            convs.append(res.converged & ~res.degenerate)
+            results.append(res)
 
         b = x0.shape[0]
         dtype = x0.dtype if x0.is_floating_point() else torch.get_default_dtype()
-        F_list = [self._to_pixels(Fc, T0, T1).to(dtype) for Fc in frames]
-        E_list = None
-        if self.mode == "essential":
-            E_list = [_unit_frobenius(Ec).to(dtype) for Ec in frames]
 
         def stack(items: list[Tensor], dt: torch.dtype) -> Tensor:
             if items:
@@ -365,22 +312,20 @@ class GeometryHead(nn.Module):
             return torch.zeros(b, 0, dtype=dt, device=x0.device)
 
         converged = torch.ones(b, dtype=torch.bool, device=x0.device)
-        for c in convs:
-            converged = converged & c
+        for res in results:
+            converged = converged & res.converged & ~res.degenerate
         return {
-            "F": F_list,
-            "E": E_list,
+            "F": [self.to_pixels(frame, Fc).to(dtype) for Fc in frames],
+            "E": ([_unit_frobenius(Fc).to(dtype) for Fc in frames]
+                  if self.mode == "essential" else None),
             "weights": [g.to(dtype) for g in weights],
-            "iterations": stack(its, torch.int64),
-            "kkt_residual": stack(kkts, f64),
-            "degenerate": stack(degs, torch.bool),
+            "iterations": stack([r.iterations for r in results], torch.int64),
+            "kkt_residual": stack([r.kkt_residual for r in results], torch.float64),
+            "degenerate": stack([r.degenerate for r in results], torch.bool),
             "converged": converged,
         }
 
     def extra_repr(self) -> str:
-        return (
-            f"iterations={self.iterations}, eval_iterations={self.eval_iterations}, "
-            f"mode={self.mode!r}, "
-            f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}, "
-            f"tau_schema={self.tau_schema}"
-        )
+        return (f"iterations={self.iterations}, mode={self.mode!r}, "
+                f"residual_clamp={self.residual_clamp:g}, use_tau={self.use_tau}, "
+                f"tau_schema={self.tau_schema}")

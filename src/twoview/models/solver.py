@@ -24,7 +24,8 @@ class IHLSSolver(nn.Module):
         p: exponent of the robust loss, in (0, 2] (in (0, 2) when learned).
         eps: smoothing > 0.
         max_iters: maximum number of reweighting steps.
-        tol: convergence threshold on the relative KKT residual.
+        tol: convergence threshold on the relative KKT residual (1e-6, the default job's;
+            the paper's rows set 1e-8, the default of :func:`twoview.ops.ihls_solve`).
         backward: "implicit" (implicit function theorem) or "unrolled" (BPTT ablation).
         learn_p: make p a learned parameter (via its logit).
         learn_eps: make eps a learned parameter (via its log).
@@ -38,7 +39,7 @@ class IHLSSolver(nn.Module):
         p: float = 0.5,
         eps: float = 1e-6,
         max_iters: int = 100,
-        tol: float = 1e-8,
+        tol: float = 1e-6,
         backward: str = "implicit",
         learn_p: bool = False,
         learn_eps: bool = False,

@@ -243,13 +243,16 @@ class ExpectedTwoViewLoss(TwoViewLoss):
     Args:
         inlier_threshold_px: MSAC threshold; must equal the head's.
         score_temperature: softmax temperature; must equal the head's.
-        **kwargs: :class:`TwoViewLoss` arguments.
+        lambda_cls: weight of the inlier BCE; off by default, as in the ∇-RANSAC paper and
+            conf/loss/expected_twg.yaml (:class:`TwoViewLoss` has it on).
+        **kwargs: the other :class:`TwoViewLoss` arguments.
     """
 
     def __init__(
-        self, inlier_threshold_px: float = 3.0, score_temperature: float = 0.05, **kwargs: Any
+        self, inlier_threshold_px: float = 3.0, score_temperature: float = 0.05,
+        lambda_cls: float = 0.0, **kwargs: Any,
     ) -> None:
-        super().__init__(**kwargs)
+        super().__init__(lambda_cls=lambda_cls, **kwargs)
         if not (inlier_threshold_px > 0 and score_temperature > 0):
             raise ValueError("inlier_threshold_px and score_temperature must be > 0")
         self.inlier_threshold_px = float(inlier_threshold_px)

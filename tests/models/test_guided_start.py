@@ -1,4 +1,4 @@
-"""GuidedHypothesisInit: the hypothesize-and-verify start F_0 of the geometry head."""
+"""GuidedStart: the hypothesize-and-verify start F_0 of the geometry head."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from twoview.models import (
     INIT_CHANNELS,
     REF_CHANNELS,
     GeometryHead,
-    GuidedHypothesisInit,
+    GuidedStart,
     IHLSSolver,
     WeightNet,
 )
@@ -21,6 +21,15 @@ f64 = torch.float64
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _start(start, c0, c1, T0, T1, x0, x1, gamma, mask, K0=None, K1=None):
+    """Call a start through the head's frame contract; (Fc, inliers)."""
+    from twoview.models import HeadFrame
+
+    feats = torch.zeros(*c0.shape[:2], 8, dtype=torch.float64)
+    fit = start(HeadFrame(x0, x1, c0, c1, T0, T1, mask != 0, feats, K0, K1), gamma)
+    return fit.Fc, fit.inliers
 
 
 def _rotation(axis: np.ndarray, deg: float) -> np.ndarray:
@@ -79,8 +88,8 @@ def _inlier_error(p: dict, F: torch.Tensor) -> float:
 def test_consensus_rejects_a_second_motion(seed: int) -> None:
     p = _pair_with_second_motion(seed)
     c0, c1, T0, T1 = _frame(p)
-    init = GuidedHypothesisInit(eval_num_hypotheses=512, threshold_px=2.0).eval()
-    Fc, inliers = init(c0, c1, T0, T1, p["x0"], p["x1"], p["gamma"], p["mask"])
+    init = GuidedStart(eval_num_hypotheses=512, threshold_px=2.0).eval()
+    Fc, inliers = _start(init, c0, c1, T0, T1, p["x0"], p["x1"], p["gamma"], p["mask"])
     F = T1.mT @ Fc @ T0
     plain = weighted_eight_point(p["x0"], p["x1"], p["gamma"])
     assert _inlier_error(p, plain) > 2.0  # the all-match fit is dragged off
@@ -94,10 +103,10 @@ def test_consensus_rejects_a_second_motion(seed: int) -> None:
 def test_eval_is_repeatable_and_gamma_gets_a_gradient() -> None:
     p = _pair_with_second_motion(3)
     c0, c1, T0, T1 = _frame(p)
-    init = GuidedHypothesisInit(eval_num_hypotheses=256).eval()
+    init = GuidedStart(eval_num_hypotheses=256).eval()
     gamma = p["gamma"].clone().requires_grad_(True)
-    Fa, ia = init(c0, c1, T0, T1, p["x0"], p["x1"], gamma, p["mask"])
-    Fb, ib = init(c0, c1, T0, T1, p["x0"], p["x1"], gamma, p["mask"])
+    Fa, ia = _start(init, c0, c1, T0, T1, p["x0"], p["x1"], gamma, p["mask"])
+    Fb, ib = _start(init, c0, c1, T0, T1, p["x0"], p["x1"], gamma, p["mask"])
     assert torch.equal(Fa, Fb) and torch.equal(ia, ib)
     (Fa * torch.randn(3, 3, dtype=f64)).sum().backward()
     g = gamma.grad
@@ -108,8 +117,8 @@ def test_eval_is_repeatable_and_gamma_gets_a_gradient() -> None:
 def test_tiny_consensus_falls_back_to_the_weighted_eight_point() -> None:
     p = _pair_with_second_motion(4)
     c0, c1, T0, T1 = _frame(p)
-    init = GuidedHypothesisInit(eval_num_hypotheses=8, threshold_px=1e-9).eval()
-    Fc, _ = init(c0, c1, T0, T1, p["x0"], p["x1"], p["gamma"], p["mask"])
+    init = GuidedStart(eval_num_hypotheses=8, threshold_px=1e-9).eval()
+    Fc, _ = _start(init, c0, c1, T0, T1, p["x0"], p["x1"], p["gamma"], p["mask"])
     assert torch.allclose(Fc, weighted_eight_point(c0, c1, p["gamma"]))
 
 
@@ -117,7 +126,7 @@ def test_tiny_consensus_falls_back_to_the_weighted_eight_point() -> None:
                                     dict(score_points=4), dict(refine_steps=-1)])
 def test_bad_arguments(kwargs: dict) -> None:
     with pytest.raises(ValueError):
-        GuidedHypothesisInit(**kwargs)
+        GuidedStart(**kwargs)
 
 
 def test_head_with_guided_init_trains_both_nets() -> None:
@@ -126,7 +135,7 @@ def test_head_with_guided_init_trains_both_nets() -> None:
     torch.manual_seed(0)
     head = GeometryHead(WeightNet(INIT_CHANNELS, (16, 16)), WeightNet(REF_CHANNELS, (16, 16)),
                         IHLSSolver(max_iters=200), iterations=1,
-                        init=GuidedHypothesisInit(num_hypotheses=32, score_points=64))
+                        start=GuidedStart(num_hypotheses=32, score_points=64))
     out = head(b["x0"], b["x1"], b["tau"], b["mask"], b["K0"], b["K1"])
     assert len(out["F"]) == 2 and all(bool(torch.isfinite(F).all()) for F in out["F"])
     loss = sum((F * torch.randn(3, 3)).sum() for F in out["F"])
@@ -156,15 +165,15 @@ def test_eval_samples_do_not_depend_on_the_batch_or_its_padding() -> None:
     for p, k in zip(pairs, (400, 300, 350), strict=True):  # different match counts
         for key in ("x0", "x1", "gamma", "mask"):
             p[key] = p[key][:, :k]
-    init = GuidedHypothesisInit(eval_num_hypotheses=200, score_points=320).eval()
+    init = GuidedStart(eval_num_hypotheses=200, score_points=320).eval()
     batch = _padded(pairs, 420)
     c0, c1, T0, T1 = _frame(batch)
     zero = torch.zeros((), dtype=f64)
     c0 = torch.where(batch["mask"][..., None], c0, zero)
     c1 = torch.where(batch["mask"][..., None], c1, zero)
-    Fb, ib = init(c0, c1, T0, T1, batch["x0"], batch["x1"], batch["gamma"], batch["mask"])
+    Fb, ib = _start(init, c0, c1, T0, T1, batch["x0"], batch["x1"], batch["gamma"], batch["mask"])
     for i, p in enumerate(pairs):
-        Fs, is_ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+        Fs, is_ = _start(init, *_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
         k = p["mask"].shape[1]
         assert torch.equal(is_[0], ib[i, :k]) and not bool(ib[i, k:].any())
         torch.testing.assert_close(Fs[0], Fb[i], rtol=0, atol=1e-10)
@@ -172,11 +181,11 @@ def test_eval_samples_do_not_depend_on_the_batch_or_its_padding() -> None:
 
 def test_training_draws_from_the_global_generator() -> None:
     p = _pair_with_second_motion(8)
-    init = GuidedHypothesisInit(num_hypotheses=16, score_points=64).train()
+    init = GuidedStart(num_hypotheses=16, score_points=64).train()
     torch.manual_seed(1)
-    Fa, _ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+    Fa, _ = _start(init, *_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
     torch.manual_seed(1)
-    Fb, _ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+    Fb, _ = _start(init, *_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
     torch.manual_seed(2)
-    Fc, _ = init(*_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
+    Fc, _ = _start(init, *_frame(p), p["x0"], p["x1"], p["gamma"], p["mask"])
     assert torch.equal(Fa, Fb) and not torch.equal(Fa, Fc)

@@ -1,4 +1,4 @@
-"""Weight-guided hypothesize-and-verify start F_0 for the learned geometry head (opt-in).
+"""Weight-guided hypothesize-and-verify start F_0 of the learned geometry head (``guided``).
 
 Why: robust refinement is only as good as its start (the paper, Sec. 3, citing Ikami et
 al.). The weighted 8-point start of the paper averages over every match, so clusters of
@@ -30,8 +30,9 @@ from torch import Tensor, nn
 
 from twoview.geometry import sampson_distance, weighted_eight_point
 from twoview.geometry.hypotheses import minimal_sample_fundamentals, msac_cost
+from twoview.models.frame import HeadFrame, StartFit
 
-__all__ = ["GuidedHypothesisInit"]
+__all__ = ["GuidedStart"]
 
 _SAMPLE = 8
 # Floor on the sampling weights: a match the net zeroes can still be drawn, rarely.
@@ -51,7 +52,7 @@ def _inverse_cdf(prob: Tensor, mask: Tensor, u: Tensor) -> Tensor:
     return torch.minimum(idx, last[:, None])
 
 
-class GuidedHypothesisInit(nn.Module):
+class GuidedStart(nn.Module):
     """Weight-guided hypothesize-and-verify F_0 (see the module docstring).
 
     Args:
@@ -67,9 +68,9 @@ class GuidedHypothesisInit(nn.Module):
     """
 
     def __init__(
-        self, num_hypotheses: int = 256, eval_num_hypotheses: int | None = 1024,
-        threshold_px: float = 3.0, score_points: int = 512, refine_steps: int = 2,
-        seed: int = 0, guidance: float = 1.0, weighted_score: bool = True,
+        self, num_hypotheses: int = 128, eval_num_hypotheses: int | None = 4096,
+        threshold_px: float = 3.0, score_points: int = 512, refine_steps: int = 5,
+        seed: int = 0, guidance: float = 3.0, weighted_score: bool = False,
     ) -> None:
         super().__init__()
         if num_hypotheses < 1 or (eval_num_hypotheses is not None and eval_num_hypotheses < 1):
@@ -101,24 +102,20 @@ class GuidedHypothesisInit(nn.Module):
                   for _ in range(-(-count // _BLOCK))]
         return torch.cat(blocks)[None, :count]
 
-    def forward(
-        self, c0: Tensor, c1: Tensor, T0: Tensor, T1: Tensor, x0: Tensor, x1: Tensor,
-        gamma: Tensor, mask: Tensor, K0: Tensor | None = None, K1: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor]:
-        """Start F_0 of the head in its working frame.
+    def forward(self, frame: HeadFrame, gamma0: Tensor) -> StartFit:
+        """F_0 of the head in its working frame (the search is uncalibrated: K is unused).
 
         Args:
-            c0, c1: (B, N, 2) working-frame points (0 at padding).
-            T0, T1: (B, 3, 3) frame transforms, c = T x (homogeneous).
-            x0, x1: (B, N, 2) pixel points (0 at padding).
-            gamma: (B, N) g_init weights in [0, 1], 0 at padding.
-            mask: (B, N) bool, True at valid matches (at least 8 per pair).
-            K0, K1: unused (the search is uncalibrated); part of the start contract.
+            frame: the head's batch (at least 8 valid matches per pair).
+            gamma0: (B, N) g_init weights in [0, 1], 0 at padding.
 
         Returns:
-            Fc: (B, 3, 3) frame F_0 (unit Frobenius), differentiable w.r.t. gamma.
-            inliers: (B, N) bool, the matches of the final consensus set.
+            ``StartFit(Fc, inliers=...)``: (B, 3, 3) frame F_0 (unit Frobenius),
+            differentiable w.r.t. gamma0, the weighted 8-point fit on the final consensus
+            set, and that set (B, N) bool.
         """
+        c0, c1, T0, T1, x0, x1 = frame.c0, frame.c1, frame.T0, frame.T1, frame.x0, frame.x1
+        gamma, mask = gamma0, frame.mask
         b, n = gamma.shape
         f64 = torch.float64
         h = (self.eval_num_hypotheses if not self.training and self.eval_num_hypotheses
@@ -149,7 +146,7 @@ class GuidedHypothesisInit(nn.Module):
         few = inliers.sum(-1) < _SAMPLE
         if bool(few.any()):
             Fc = torch.where(few[:, None, None], weighted_eight_point(c0, c1, gamma.to(f64)), Fc)
-        return Fc, inliers
+        return StartFit(Fc, inliers=inliers)
 
     def _score_subset(self, mask: Tensor, gen: torch.Generator | None) -> Tensor:
         """(B, S) ascending indices of the scoring matches: S valid ones uniformly without

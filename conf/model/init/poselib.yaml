@@ -1,9 +1,0 @@
-# F_0 from PoseLib's calibrated 5-point LO-RANSAC on the matches in PROSAC order of gamma_0,
-# in training and validation too (the learned estimator's test-time start, see
-# conf/estimator/learned.yaml). Not differentiable: g_init learns through g_ref's gamma
-# input and the inlier loss only.
-_target_: twoview.models.PoseLibStart
-threshold_px: 2.0
-max_iterations: 300
-min_iterations: 100
-min_weight: 0.5
