@@ -236,12 +236,23 @@ def final_evaluation(cfg: DictConfig, ckpt: str | None, out: Path) -> list[Any]:
 
     ``learned`` uses this run's checkpoint unless ``final_eval.checkpoints`` names one.
     """
-    checkpoints = dict(cfg.final_eval.get("checkpoints") or {})
-    if ckpt is not None:
-        checkpoints.setdefault("learned", ckpt)
+    checkpoints = with_default_checkpoint(cfg.final_eval.estimators,
+                                          dict(cfg.final_eval.get("checkpoints") or {}), ckpt)
     return compare(cfg.final_eval.benchmarks, cfg.final_eval.estimators, checkpoints,
                    cfg.final_eval.max_pairs, out / "final_eval", context=cfg,
                    batch_size=int(cfg.final_eval.get("batch_size", 1)))
+
+
+def with_default_checkpoint(entries: Any, checkpoints: dict[str, Any],
+                            ckpt: str | None) -> dict[str, Any]:
+    """``checkpoints`` with ``ckpt`` added for every plain entry (not ``NAME@LABEL``, which
+    names its own) whose config is a learned-estimator config (``learned``,
+    ``learned_fast``, ...) and that has none of its own."""
+    if ckpt:
+        for entry in map(str, entries):
+            if "@" not in entry and _group_cfg("estimator", entry).get("name") == "learned":
+                checkpoints.setdefault(entry, ckpt)
+    return checkpoints
 
 
 def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
@@ -343,9 +354,8 @@ def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:
     """
     pin_threads(cfg)
     if cfg.get("compare"):
-        checkpoints = dict(cfg.get("checkpoints") or {})
-        if cfg.get("ckpt"):
-            checkpoints.setdefault("learned", cfg.ckpt)
+        checkpoints = with_default_checkpoint(cfg.compare, dict(cfg.get("checkpoints") or {}),
+                                              cfg.get("ckpt"))
         _save_run_record(cfg, output_dir(cfg))
         benchmarks = cfg.get("compare_benchmarks") or [cfg.benchmark.name]
         return compare(benchmarks, cfg.compare, checkpoints,
