@@ -3,7 +3,6 @@ and eval.py's config; the rows carry the paper's settings; a smoke sweep over th
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
+from optional_extras import needs_extra
 
 import twoview  # noqa: F401  (registers the resolvers the configs use)
 from twoview.estimators import requires_checkpoint
@@ -187,8 +187,7 @@ def test_lr_scaling_rule() -> None:
     assert module.hparams.lr == pytest.approx(3e-3)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-                    reason="hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
+@needs_extra("slurm")
 def test_slurm_launcher_composes() -> None:
     cfg = _compose("train", ["hydra/launcher=slurm", "experiment=megadepth_ihls"])
     launcher = cfg.hydra.launcher

@@ -10,7 +10,6 @@ show: accuracy on the real data and speed on GPUs (the weights are random, the d
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import shutil
@@ -25,6 +24,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from optional_extras import needs_extra
 
 from twoview.data import MegaDepthDataset, ScanNetDataset
 from twoview.data.depth_matches import gt_matches
@@ -203,8 +203,7 @@ def test_rehearsal_ddp_sim(row: str, rehearsal_data: dict[str, Any], trained,
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-                    reason="hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
+@needs_extra("slurm")
 def test_rehearsal_submitit_local(rehearsal_data: dict[str, Any], tmp_path: Path) -> None:
     """One row through Hydra's submitit launcher in its local mode (-m, a pickled job)."""
     row = "megadepth_dfe"

@@ -13,6 +13,7 @@ import pytest
 import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from optional_extras import needs_extra
 
 from twoview.report import collect, main, write_report
 
@@ -201,8 +202,8 @@ def test_real_multirun_report(tmp_path: Path) -> None:
         assert _is_png(out / name), name
 
 
+@needs_extra("optuna")
 def test_optuna_search_composes() -> None:
-    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("train", overrides=["hparams_search=ihls_optuna"], return_hydra_config=True)
