@@ -90,22 +90,26 @@ class TwoViewLoss(nn.Module):
     their value nor their gradient can be NaN, and they contribute exactly 0. If every pair
     is bad the total is a graph-connected 0.
 
-    Optionally (``lambda_cls > 0``, not in the paper, off by default) a binary
-    cross-entropy pulls every weight vector gamma_m towards the ground-truth inlier label
-    of each match, a Sampson distance under the ground-truth F below ``cls_threshold_px``
-    (computed from K and T_0to1, so any dataset works). It speeds up short trainings.
+    With ``lambda_cls > 0`` (not in the paper; on by default, ``lambda_cls=1`` as in the
+    default job, conf/loss/twg.yaml) a binary cross-entropy pulls every weight vector
+    gamma_m towards the ground-truth inlier label of each match, a Sampson distance under
+    the ground-truth F below ``cls_threshold_px`` (computed from K and T_0to1, so any
+    dataset works). It lets the weights learn within a short CPU run; ``lambda_cls=0`` is
+    the paper's loss (its rows, conf/experiment/base/*_train.yaml, set 0). The term needs
+    the ``weights`` argument of :meth:`forward`.
 
     Args:
         lambda_rot: weight of the rotation angle.
         lambda_epi: weight of the epipolar term (paper: 1e-3, with L_epi in pixels^2).
         epi_clamp: per-match clamp on the Sampson distance, pixels.
-        lambda_cls: weight of the auxiliary inlier classification term (0 = off).
+        lambda_cls: weight of the auxiliary inlier classification term (0 = off, the
+            paper's loss).
         cls_threshold_px: inlier threshold of that term, pixels.
     """
 
     def __init__(
         self, lambda_rot: float = 10.0, lambda_epi: float = 1e-3, epi_clamp: float = 50.0,
-        lambda_cls: float = 0.0, cls_threshold_px: float = 3.0,
+        lambda_cls: float = 1.0, cls_threshold_px: float = 3.0,
     ) -> None:
         super().__init__()
         if lambda_rot < 0 or lambda_epi < 0:

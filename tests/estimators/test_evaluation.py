@@ -97,7 +97,7 @@ def test_json_round_trip_with_inf(tmp_path):
 
 def test_settings_round_trip_and_old_files_without_them(tiny, tmp_path):
     res = evaluate(build("ihls"), tiny, max_pairs=2, progress=False)
-    assert res.settings == {"init": "magsac", "magsac_threshold_px": 1.0}
+    assert res.settings == {"init": "magsac", "magsac_threshold_px": 0.75}
     back = load_results(res.write_json(tmp_path / "r.json"))
     assert back.settings == res.settings
     old = {k: v for k, v in res.to_json_dict().items() if k != "settings"}

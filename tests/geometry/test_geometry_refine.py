@@ -106,7 +106,8 @@ def test_polish_beats_the_linear_fit_on_the_inliers(geo: SimpleNamespace) -> Non
     E = b["K1"].mT @ F @ b["K0"]
     k0, k1 = normalize_keypoints(b["x0"], b["K0"]), normalize_keypoints(b["x1"], b["K1"])
     R_lin, t_lin = pose_from_essential(E, k0, k1)
-    R, t, _ = refine_pose(R_lin, t_lin, b["x0"], b["x1"], b["K0"], b["K1"], w)
+    # a Cauchy scale above the 1.5 px noise: the default 1 px down-weights these inliers
+    R, t, _ = refine_pose(R_lin, t_lin, b["x0"], b["x1"], b["K0"], b["K1"], w, kernel_px=2.0)
     linear, polished = _max_err(R_lin, t_lin, b), _max_err(R, t, b)
     assert float(polished.mean()) < 0.7 * float(linear.mean()), (polished.mean(), linear.mean())
 

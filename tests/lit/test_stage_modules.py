@@ -27,7 +27,7 @@ HEAD = {
     "tau_schema": ["loftr.coarse_conf", "loftr.coarse_desc_l2", "loftr.coarse_desc_cos",
                    "loftr.fine_std"],  # the head reads LoFTR's tau
 }
-TWG = {"_target_": "twoview.losses.TwoViewLoss"}
+TWG = {"_target_": "twoview.losses.TwoViewLoss", "lambda_cls": 0.0}
 
 
 def _rendered(split: str, n: int) -> dict:

@@ -105,7 +105,8 @@ class MegaDepthDataset(Dataset):
             the original size).
         divisible_by: floor each resized side to a multiple of this (8).
         pad: zero-pad bottom-right to an ``image_size`` square (needs ``image_size``).
-        load_depth: also load the ``.h5`` depths (training).
+        load_depth: also load the ``.h5`` depths, which training needs (on by default;
+            :class:`MegaDepth1500` evaluates without them).
         min_overlap_score: keep pairs with overlap >= this (LoFTR trains with 0.0 and the
             ``scene_info_0.1_0.7`` bins).
         max_overlap_score: keep pairs with overlap <= this.
@@ -133,7 +134,7 @@ class MegaDepthDataset(Dataset):
         image_size: int | None = 840,
         divisible_by: int = 8,
         pad: bool = True,
-        load_depth: bool = False,
+        load_depth: bool = True,
         min_overlap_score: float = 0.0,
         max_overlap_score: float = 1.0,
         name: str = "megadepth",

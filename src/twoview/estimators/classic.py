@@ -119,7 +119,8 @@ class IHLSEstimator(Estimator):
             and eps is appended.
         max_iters: maximum IHLS iterations per stage (100, as in the official classic code).
         tol: relative KKT tolerance of the solver.
-        magsac_threshold_px: findFundamentalMat threshold for ``init="magsac"`` (pixels).
+        magsac_threshold_px: findFundamentalMat threshold for ``init="magsac"`` (pixels;
+            0.75, chosen on the validation stream: conf/protocol/ihls.json).
         magsac_prob: findFundamentalMat confidence for ``init="magsac"``.
         vote_px: Sampson-distance bound (pixels, under the final F) for the matches that
             vote in the cheirality check; None (default, as the official evaluation) lets
@@ -140,7 +141,7 @@ class IHLSEstimator(Estimator):
         eps_schedule: Sequence[float] = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6),
         max_iters: int = 100,
         tol: float = 1e-8,
-        magsac_threshold_px: float = 1.0,
+        magsac_threshold_px: float = 0.75,
         magsac_prob: float = 0.99999,
         vote_px: float | None = None,
     ) -> None:

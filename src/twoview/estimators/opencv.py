@@ -152,7 +152,8 @@ class _KNormalizedEssential(Estimator):
 class RansacEstimator(_KNormalizedEssential):
     """The LoFTR / SuperGlue RANSAC protocol for relative pose.
 
-    K-normalised points, threshold 0.5 px / mean(fx0, fy0, fx1, fy1),
+    K-normalised points, threshold threshold_px / mean(fx0, fy0, fx1, fy1) (LoFTR: 0.5 px;
+    the default 2 px is the value chosen on the validation stream, conf/protocol/ransac.json),
     ``cv2.findEssentialMat(k0, k1, I, threshold, prob=0.99999, method=cv2.RANSAC)`` and,
     for each 3x3 candidate, ``cv2.recoverPose`` keeping the most cheirality inliers (see
     :func:`recover_pose_best`). Fewer than 5 matches or any OpenCV failure is a failure.
@@ -169,7 +170,7 @@ class RansacEstimator(_KNormalizedEssential):
     method = cv2.RANSAC
 
     def __init__(
-        self, threshold_px: float = 0.5, prob: float = 0.99999, max_iters: int = 1000,
+        self, threshold_px: float = 2.0, prob: float = 0.99999, max_iters: int = 1000,
         reuse_mask: bool = True,
     ) -> None:
         super().__init__(threshold_px, prob, max_iters, reuse_mask)
@@ -214,7 +215,8 @@ class MagsacPxEstimator(Estimator):
     K-normalised points at the same pixel threshold, hence this separate estimator.
 
     Args:
-        threshold_px: MAGSAC++ sigma bound in pixels.
+        threshold_px: MAGSAC++ sigma bound in pixels (0.75, chosen on the validation stream:
+            conf/protocol/magsac_px.json).
         prob: confidence.
     """
 
@@ -222,7 +224,7 @@ class MagsacPxEstimator(Estimator):
     min_matches = 5
     reported = ("threshold_px",)
 
-    def __init__(self, threshold_px: float = 1.0, prob: float = 0.99999) -> None:
+    def __init__(self, threshold_px: float = 0.75, prob: float = 0.99999) -> None:
         if not threshold_px > 0:
             raise ValueError(f"threshold_px must be > 0, got {threshold_px}")
         if not 0 < prob < 1:

@@ -41,7 +41,8 @@ class PoseLibEstimator(Estimator):
     fewer than 5 inliers or a non-finite pose is a failure, never NaN.
 
     Args:
-        threshold_px: inlier threshold in pixels (``max_epipolar_error``), > 0.
+        threshold_px: inlier threshold in pixels (``max_epipolar_error``), > 0 (2, chosen
+            on the validation stream: conf/protocol/poselib.json).
         max_iterations: RANSAC iteration cap (PoseLib's default 100000).
         min_iterations: RANSAC iterations always run (PoseLib's default 1000).
         success_prob: RANSAC confidence for the adaptive stopping rule, in (0, 1).
@@ -54,7 +55,7 @@ class PoseLibEstimator(Estimator):
     reported = ("threshold_px",)
 
     def __init__(
-        self, threshold_px: float = 1.0, max_iterations: int = 100000,
+        self, threshold_px: float = 2.0, max_iterations: int = 100000,
         min_iterations: int = 1000, success_prob: float = 0.9999, seed: int = 0,
         refine_iterations: int = 100,
     ) -> None:

@@ -86,7 +86,7 @@ def _robust_cost(e: Tensor, weights: Tensor, kernel_px: float | None) -> tuple[T
 @torch.no_grad()
 def refine_pose(
     R: Tensor, t: Tensor, x0: Tensor, x1: Tensor, K0: Tensor, K1: Tensor, weights: Tensor,
-    *, iterations: int = 10, kernel_px: float | None = 2.0, damping: float = 1e-4,
+    *, iterations: int = 10, kernel_px: float | None = 1.0, damping: float = 1e-4,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Polish (R, t) by weighted, robust Levenberg-Marquardt on the pixel Sampson error.
 
