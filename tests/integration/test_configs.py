@@ -100,14 +100,21 @@ def test_default_train_config_instantiates() -> None:
         instantiate(cfg.callbacks[name])
 
 
-def test_model_init_none_is_the_papers_start() -> None:
-    cfg = _compose("train", ["model/init=none"])
-    assert cfg.model.init is None
-    assert instantiate(cfg.module).head.init is None
+def test_model_start_eight_point_is_the_papers_start() -> None:
+    from twoview.models import EightPointStart
+
+    cfg = _compose("train", ["model/start=eight_point"])
+    assert cfg.model.start._target_ == "twoview.models.EightPointStart"
+    assert isinstance(instantiate(cfg.module).head.start, EightPointStart)
+
+
+def _registered(option: str) -> str:
+    """The registered estimator an estimator config builds (learned_fast: learned)."""
+    return OmegaConf.load(CONF / "estimator" / f"{option}.yaml").name
 
 
 @pytest.mark.parametrize("estimator", [e for e in _options("estimator")
-                                       if not requires_checkpoint(e)])
+                                       if not requires_checkpoint(_registered(e))])
 @pytest.mark.parametrize("bench", [b for b in _options("benchmark") if b.startswith("synthetic")])
 def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
     cfg = _compose("eval", [f"estimator={estimator}", f"benchmark={bench}"])
@@ -117,7 +124,8 @@ def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
     assert len(dataset) == 500
 
 
-@pytest.mark.parametrize("estimator", [e for e in _options("estimator") if requires_checkpoint(e)])
+@pytest.mark.parametrize("estimator", [e for e in _options("estimator")
+                                       if requires_checkpoint(_registered(e))])
 def test_checkpoint_estimators_need_a_checkpoint(estimator: str) -> None:
     cfg = _compose("eval", [f"estimator={estimator}"])
     assert cfg.estimator.ckpt is None
@@ -135,10 +143,12 @@ def test_checkpoint_estimators_are_the_learned_ones() -> None:
 @pytest.mark.parametrize("estimator", _options("estimator"))
 def test_estimator_configs_name_their_registered_estimator(estimator: str) -> None:
     cfg = OmegaConf.load(CONF / "estimator" / f"{estimator}.yaml")
-    assert cfg._target_ == "twoview.estimators.build" and cfg.name == estimator
-    assert estimator in ESTIMATORS
+    # a preset (learned_fast) names the estimator it configures
+    assert cfg._target_ == "twoview.estimators.build"
+    assert cfg.name == estimator or estimator.startswith(f"{cfg.name}_")
+    assert cfg.name in ESTIMATORS
     # a checkpoint estimator's config takes the run's checkpoint, the others have no ckpt
-    assert ("ckpt" in cfg) == requires_checkpoint(estimator)
+    assert ("ckpt" in cfg) == requires_checkpoint(cfg.name)
 
 
 # --- configs mirror constructors ------------------------------------------------------------

@@ -1,6 +1,7 @@
 # F_0 from PoseLib's calibrated 5-point LO-RANSAC on the matches in the PROSAC order of
 # gamma_0 (the learned estimator's default start). Not differentiable: in training g_init
-# learns through g_ref's gamma input and the inlier loss only.
+# learns through g_ref's gamma input and the inlier loss only. The threshold, the iteration
+# cap and min_weight were chosen on the validation stream (records in docs/sweeps/learned_*).
 _target_: twoview.models.PoseLibStart
 threshold_px: 2.0
 max_iterations: 300
