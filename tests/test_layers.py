@@ -17,10 +17,11 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "twoview"
 
-LAYERS = ("twoview", "ops", "geometry", "metrics", "data", "losses", "models", "estimators",
-          "evaluation", "report", "lit", "runner", "demo")
+LAYERS = ("twoview", "errors", "ops", "geometry", "metrics", "data", "losses", "models",
+          "estimators", "evaluation", "report", "lit", "runner", "demo")
 """Bottom to top. ``twoview`` is the package's own ``__init__`` (config resolvers, no
-twoview import); ``losses`` sits below ``models`` because the grad-RANSAC baseline's loss
+twoview import); ``errors`` holds :class:`~twoview.errors.UsageError`, which every layer may
+raise; ``losses`` sits below ``models`` because the grad-RANSAC baseline's loss
 subclasses :class:`twoview.losses.TwoViewLoss`; ``demo`` is an entry point, like train.py
 and eval.py outside the package."""
 

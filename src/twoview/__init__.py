@@ -1,7 +1,7 @@
 """twoview: learned, outlier-robust two-view geometry (fundamental / essential matrices).
 
-Layers, one-way (``tests/test_layers.py`` checks them): ops <- geometry <- metrics <- data <-
-losses <- models <- estimators <- evaluation <- report <- lit <- runner <- demo.
+Layers, one-way (``tests/test_layers.py`` checks them): errors <- ops <- geometry <- metrics <-
+data <- losses <- models <- estimators <- evaluation <- report <- lit <- runner <- demo.
 """
 
 import json

@@ -34,10 +34,11 @@ import cv2
 import numpy as np
 import torch
 
+from twoview.errors import UsageError
 from twoview.estimators import Estimator, available_estimators, requires_checkpoint
 from twoview.geometry import relative_pose_error, sampson_distance
 from twoview.models.matchers import LightGlueMatcher, Matcher, SIFTMatcher
-from twoview.runner import UsageError, build_estimator, estimator_config
+from twoview.runner import build_estimator, estimator_config
 
 __all__ = ["MATCHERS", "MOTORCYCLE_CALIBRATION", "build_matcher", "estimator_names", "main",
            "motorcycle_pair", "parse_intrinsics", "run_demo", "save_match_figure"]
@@ -77,7 +78,7 @@ def build_matcher(name: str, max_keypoints: int | None = None, ratio: float = 0.
         return SIFTMatcher(ratio=ratio, mutual=mutual, **budget)
     if name in ("aliked_lightglue", "disk_lightglue"):
         return LightGlueMatcher(name.split("_")[0], **budget)
-    raise ValueError(f"unknown matcher {name!r}; choose from {', '.join(MATCHERS)}")
+    raise UsageError(f"unknown matcher {name!r}; choose from {', '.join(MATCHERS)}")
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -93,9 +94,9 @@ def parse_intrinsics(text: str) -> np.ndarray:
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError as err:
-        raise ValueError(f"intrinsics must be 'fx,fy,cx,cy', got {text!r}") from err
+        raise UsageError(f"intrinsics must be 'fx,fy,cx,cy', got {text!r}") from err
     if len(vals) != 4 or not all(math.isfinite(v) for v in vals) or min(vals[:2]) <= 0:
-        raise ValueError(f"intrinsics must be 'fx,fy,cx,cy' with positive focals, got {text!r}")
+        raise UsageError(f"intrinsics must be 'fx,fy,cx,cy' with positive focals, got {text!r}")
     return _K(*vals)
 
 
@@ -316,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.ckpt:
             cfg.ckpt = args.ckpt
         estimator = build_estimator(cfg)
-    except (FileNotFoundError, ValueError, UsageError) as err:
+    except (FileNotFoundError, ValueError) as err:  # UsageError is a ValueError
         sys.exit(f"demo: {err}")
     try:
         out = run_demo(image0, image1, K0, K1, estimator=estimator, matcher=matcher, gt=gt)

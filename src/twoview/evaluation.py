@@ -37,6 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 from twoview.data import collate_pairs
+from twoview.errors import UsageError
 from twoview.estimators.base import Estimator, EstimatorResult
 from twoview.geometry import relative_pose_error
 from twoview.metrics import pose_auc, pose_error
@@ -145,7 +146,7 @@ class BenchmarkResult:
         """
         missing = [k for k in SCHEMA_KEYS if k not in data]
         if missing:
-            raise ValueError(f"benchmark result JSON lacks keys {missing}")
+            raise UsageError(f"benchmark result JSON lacks keys {missing}")
         per_pair = [
             {"id": p["id"], "err_R": _from_json_float(p["err_R"]),
              "err_t": _from_json_float(p["err_t"]), "time_s": float(p["time_s"])}
@@ -221,10 +222,10 @@ def evaluate(
         ValueError: on ``batch_size < 1`` or when no pair would be evaluated.
     """
     if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        raise UsageError(f"batch_size must be >= 1, got {batch_size}")
     n = len(dataset) if max_pairs is None else min(int(max_pairs), len(dataset))
     if n <= 0:
-        raise ValueError(f"evaluate: no pairs to evaluate (len={len(dataset)}, "
+        raise UsageError(f"evaluate: no pairs to evaluate (len={len(dataset)}, "
                          f"max_pairs={max_pairs})")
     bench = benchmark or _benchmark_name(dataset)
     name = getattr(estimator, "name", type(estimator).__name__)

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import (
     essential_from_fundamental,
     fundamental_from_essential,
@@ -113,13 +114,13 @@ class TwoViewLoss(nn.Module):
     ) -> None:
         super().__init__()
         if lambda_rot < 0 or lambda_epi < 0:
-            raise ValueError(
+            raise UsageError(
                 f"lambda_rot, lambda_epi: must be >= 0, got {lambda_rot}, {lambda_epi}"
             )
         if not epi_clamp > 0:
-            raise ValueError(f"epi_clamp: must be > 0, got {epi_clamp}")
+            raise UsageError(f"epi_clamp: must be > 0, got {epi_clamp}")
         if lambda_cls < 0 or not cls_threshold_px > 0:
-            raise ValueError(f"lambda_cls >= 0 and cls_threshold_px > 0 required, got "
+            raise UsageError(f"lambda_cls >= 0 and cls_threshold_px > 0 required, got "
                              f"{lambda_cls}, {cls_threshold_px}")
         self.lambda_rot = float(lambda_rot)
         self.lambda_epi = float(lambda_epi)

@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from twoview import wandb_offline
+from twoview.errors import UsageError
 from twoview.estimators import Estimator, requires_checkpoint
 from twoview.evaluation import evaluate, format_table
 
@@ -171,15 +172,10 @@ def evaluate_row(cfg: DictConfig, out: Path) -> float:
 
 def _benchmark_dataset(benchmark: DictConfig, max_pairs: int | None = None,
                        progress: bool = True) -> Any:
-    """Instantiate a benchmark's dataset; a missing dataset becomes a one-line UsageError.
+    """Instantiate a benchmark's dataset (missing or bad data: a :class:`UsageError`).
     A matched dataset (image benchmarks) matches its first ``max_pairs`` pairs up front,
     with a progress bar, so the matcher runs once however many estimators follow."""
-    try:
-        dataset = instantiate(benchmark.dataset)
-    except Exception as err:  # Hydra wraps constructor errors; surface missing data plainly
-        if isinstance(err.__cause__, FileNotFoundError):
-            raise UsageError(str(err.__cause__)) from err
-        raise
+    dataset = _instantiate(benchmark.dataset)
     if hasattr(dataset, "prepare"):
         dataset.prepare(max_pairs, progress=progress)
     return dataset
@@ -302,47 +298,72 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     return results
 
 
-class UsageError(Exception):
-    """A user-facing configuration problem, reported by the entry points as one line."""
+def _usage_error(err: BaseException) -> BaseException | None:
+    """The usage error (a :class:`UsageError` or a FileNotFoundError) that ``err`` is or was
+    raised from, e.g. under Hydra's InstantiationException; None for a bug."""
+    cause: BaseException | None = err
+    for _ in range(32):  # a __cause__ chain is short; never loop on a cyclic one
+        if cause is None or isinstance(cause, UsageError | FileNotFoundError):
+            return cause
+        cause = cause.__cause__
+    return None
+
+
+def _message(err: BaseException) -> str:
+    """The first line of ``err``; for a data-loader worker's copy ("Caught X in DataLoader
+    worker ...", its traceback, "X: message"), the message of the last."""
+    lines = str(err).strip().splitlines() or [type(err).__name__]
+    if not lines[0].startswith("Caught "):
+        return lines[0]
+    kind = type(err)
+    for name in (f"{kind.__module__}.{kind.__qualname__}", kind.__name__):
+        if lines[-1].startswith(f"{name}: "):
+            return lines[-1][len(name) + 2:]
+    return lines[-1]
 
 
 @contextmanager
 def one_line_errors(prog: str) -> Iterator[None]:
-    """Turn configuration problems into a one-line exit message of ``prog`` (no traceback):
-    a :class:`UsageError`, a required (``???``) setting left unset, or bad input: a missing
-    file or a ValueError (data, weights), also raised in a constructor or a loader worker."""
+    """Usage errors become a one-line exit message of ``prog``; a bug keeps its traceback.
+
+    One line for a :func:`_usage_error` (a :class:`UsageError` or a missing file, also when
+    raised in a constructor Hydra instantiates or in a data-loader worker) and for a
+    required (``???``) setting left unset. Every other exception propagates unchanged, a
+    ValueError or RuntimeError from deep code included. HYDRA_FULL_ERROR=1 keeps the
+    traceback of usage errors too.
+    """
     try:
         yield
-    except UsageError as err:
-        sys.exit(f"{prog}: {err}")
-    except (MissingMandatoryValue, InterpolationToMissingValueError) as err:
-        reason = str(err).splitlines()[0]
-        sys.exit(f"{prog}: a required setting is missing ({reason}); set it on the "
-                 "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
     except Exception as err:
-        # bad input (a missing file, a ValueError), also under Hydra's InstantiationException;
-        # HYDRA_FULL_ERROR=1 asks for the traceback instead
-        cause: BaseException | None = err
-        while cause is not None and not isinstance(cause, FileNotFoundError | ValueError):
-            cause = cause.__cause__
-        if cause is None or os.environ.get("HYDRA_FULL_ERROR") == "1":
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
-        lines = str(cause).strip().splitlines() or [type(cause).__name__]
-        # a loader worker's error ("Caught ... in DataLoader worker") ends with the message
-        line = lines[-1] if lines[0].startswith("Caught ") else lines[0]
-        sys.exit(f"{prog}: {line} (HYDRA_FULL_ERROR=1 for the traceback)")
+        if isinstance(err, MissingMandatoryValue | InterpolationToMissingValueError):
+            reason = str(err).splitlines()[0]
+            sys.exit(f"{prog}: a required setting is missing ({reason}); set it on the "
+                     "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
+        usage = _usage_error(err)
+        if usage is None:
+            raise
+        hint = "" if isinstance(usage, UsageError) else " (HYDRA_FULL_ERROR=1 for the traceback)"
+        sys.exit(f"{prog}: {_message(usage)}{hint}")
+
+
+def _instantiate(cfg: DictConfig) -> Any:
+    """``instantiate(cfg)``, a usage error in a constructor raised as a plain
+    :class:`UsageError` instead of Hydra's wrapped error; any other error as it is."""
+    try:
+        return instantiate(cfg)
+    except Exception as err:
+        usage = _usage_error(err)
+        if usage is None or (usage is err and isinstance(err, UsageError)):
+            raise
+        raise UsageError(_message(usage)) from err
 
 
 def build_estimator(cfg: DictConfig) -> Estimator:
-    """Instantiate an estimator config (conf/estimator); a missing checkpoint file or a bad
-    setting becomes a one-line :class:`UsageError` instead of Hydra's wrapped error."""
-    try:
-        return instantiate(cfg)
-    except Exception as err:  # Hydra wraps constructor errors; surface the cause plainly
-        cause = err.__cause__ if err.__cause__ is not None else err
-        if isinstance(cause, (FileNotFoundError, ValueError)):
-            raise UsageError(str(cause)) from err
-        raise
+    """Instantiate an estimator config (conf/estimator); a missing or unusable checkpoint or
+    a rejected setting is a :class:`UsageError`, any other error (a bug) propagates."""
+    return _instantiate(cfg)
 
 
 def evaluate_benchmark(cfg: DictConfig) -> dict[str, Any] | list[Any]:

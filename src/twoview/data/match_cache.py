@@ -24,6 +24,7 @@ import torch
 from torch.utils.data import Dataset
 
 from twoview.data.match_cache_build import MANIFEST, file_sha256
+from twoview.errors import UsageError
 from twoview.geometry import skew
 
 __all__ = ["BUILD_COMMAND", "MatchCacheDataset", "read_manifest"]
@@ -86,11 +87,11 @@ class MatchCacheDataset(Dataset):
                  verify: bool = True, name: str = "rendered_lg") -> None:
         super().__init__()
         if int(max_matches) < 8:
-            raise ValueError(f"max_matches must be >= 8, got {max_matches}")
+            raise UsageError(f"max_matches must be >= 8, got {max_matches}")
         self.root = Path(root).expanduser()
         self.manifest = read_manifest(self.root)
         if not self.manifest.get("tau_schema"):
-            raise ValueError(f"match cache {self.root}: the manifest names no tau schema")
+            raise UsageError(f"match cache {self.root}: the manifest names no tau schema")
         self.tau_schema = tuple(self.manifest["tau_schema"])
         self.shards = sorted(self.manifest["shards"], key=lambda s: s["start"])
         have = 0
@@ -99,7 +100,7 @@ class MatchCacheDataset(Dataset):
                 break
             have = s["stop"]
         if num_pairs is not None and int(num_pairs) > have:
-            raise ValueError(f"match cache {self.root} holds {have} finished pairs, "
+            raise UsageError(f"match cache {self.root} holds {have} finished pairs, "
                              f"{num_pairs} asked; build more with: {BUILD_COMMAND}")
         self.num_pairs = have if num_pairs is None else int(num_pairs)
         self.max_matches = int(max_matches)
@@ -121,7 +122,7 @@ class MatchCacheDataset(Dataset):
                 if k not in self._loaded:
                     path = self.root / s["file"]
                     if self.verify and file_sha256(path) != s["sha256"]:
-                        raise ValueError(f"match cache shard {path}: sha256 differs from the "
+                        raise UsageError(f"match cache shard {path}: sha256 differs from the "
                                          "manifest; rebuild it (the builder resumes)")
                     with np.load(path) as z:
                         self._loaded[k] = {key: z[key] for key in z.files}

@@ -41,6 +41,7 @@ import torch
 from tqdm import tqdm
 
 from twoview.data.supervised import WithGTMatches
+from twoview.errors import UsageError
 from twoview.geometry import fundamental_from_essential, sampson_distance, skew, warp_with_depth
 
 __all__ = ["MANIFEST", "build_match_cache", "file_sha256", "label_matches"]
@@ -186,7 +187,7 @@ def build_match_cache(
     """
     n = len(dataset) if num_pairs is None else int(num_pairs)
     if n < 1 or n > len(dataset) or int(shard_size) < 1:
-        raise ValueError(f"num_pairs must lie in [1, {len(dataset)}] and shard_size >= 1, got "
+        raise UsageError(f"num_pairs must lie in [1, {len(dataset)}] and shard_size >= 1, got "
                          f"{num_pairs}, {shard_size}")
     root = Path(out_dir).expanduser()
     root.mkdir(parents=True, exist_ok=True)
@@ -199,7 +200,7 @@ def build_match_cache(
         old = json.loads((root / MANIFEST).read_text())
         diff = _differences(old.get("config"), identity)
         if diff:
-            raise ValueError(f"match cache {root} was built with another configuration "
+            raise UsageError(f"match cache {root} was built with another configuration "
                              f"(differs in {', '.join(diff[:4])}); use another folder or "
                              f"delete it")
         manifest.update(old)
@@ -220,7 +221,7 @@ def build_match_cache(
             rec, schema = _match_pair(item, matcher, labels)
             if manifest["tau_schema"] is not None and schema is not None \
                     and list(schema) != manifest["tau_schema"]:
-                raise ValueError(f"matcher tau schema {list(schema)} differs from the cache's "
+                raise UsageError(f"matcher tau schema {list(schema)} differs from the cache's "
                                  f"{manifest['tau_schema']}")
             manifest["tau_schema"] = None if schema is None else list(schema)
             records.append(rec)

@@ -43,6 +43,8 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from twoview.errors import UsageError
+
 __all__ = ["IMAGE_KEYS", "MatchedPairs"]
 
 IMAGE_KEYS = ("image0", "image1", "mask0", "mask1", "depth0", "depth1")
@@ -105,9 +107,9 @@ class MatchedPairs(Dataset):
     ) -> None:
         super().__init__()
         if int(max_matches) < 1:
-            raise ValueError(f"max_matches must be >= 1, got {max_matches}")
+            raise UsageError(f"max_matches must be >= 1, got {max_matches}")
         if float(border_px) < 0:
-            raise ValueError(f"border_px must be >= 0, got {border_px}")
+            raise UsageError(f"border_px must be >= 0, got {border_px}")
         if not callable(matcher):
             raise TypeError(f"matcher must be callable, got {type(matcher).__name__}")
         self.dataset = dataset

@@ -43,6 +43,7 @@ from twoview.data.images import (
     resolve_root,
     scale_intrinsics,
 )
+from twoview.errors import UsageError
 
 __all__ = [
     "SCENE_INFO_KEYS",
@@ -72,7 +73,7 @@ def load_scene_info(path: str | Path) -> dict[str, Any]:
         data = data.item()
     if not isinstance(data, dict) or any(k not in data for k in SCENE_INFO_KEYS):
         keys = sorted(data) if isinstance(data, dict) else type(data).__name__
-        raise ValueError(f"{path}: expected a dict with keys {SCENE_INFO_KEYS}, got {keys}")
+        raise UsageError(f"{path}: expected a dict with keys {SCENE_INFO_KEYS}, got {keys}")
     return data
 
 
@@ -142,7 +143,7 @@ class MegaDepthDataset(Dataset):
         super().__init__()
         self.root = resolve_root(root, f"{name} dataset root")
         if pad and not image_size:
-            raise ValueError("pad=True needs image_size (the square side)")
+            raise UsageError("pad=True needs image_size (the square side)")
         self.name = name
         self.image_size = None if not image_size else int(image_size)
         self.divisible_by = int(divisible_by)
@@ -178,7 +179,7 @@ class MegaDepthDataset(Dataset):
             depth_path = self.root / str(info["depth_paths"][i])
             depth = read_megadepth_depth(depth_path)
             if depth.shape != (h0, w0):
-                raise ValueError(f"{depth_path}: depth is {depth.shape[0]}x{depth.shape[1]}, "
+                raise UsageError(f"{depth_path}: depth is {depth.shape[0]}x{depth.shape[1]}, "
                                  f"its image is {h0}x{w0} (H x W); they must match")
             depth = resize_depth(depth, (w, h))
         if self.pad:
@@ -200,7 +201,7 @@ class MegaDepthDataset(Dataset):
         scene, info = self.scenes[s]
         poses = info["poses"]
         if poses[i] is None or poses[j] is None:
-            raise ValueError(f"{scene}: pair ({i}, {j}) has no pose")
+            raise UsageError(f"{scene}: pair ({i}, {j}) has no pose")
         T0 = np.asarray(poses[i], dtype=np.float64)
         T1 = np.asarray(poses[j], dtype=np.float64)
         T = T1 @ np.linalg.inv(T0)
@@ -248,7 +249,7 @@ class MegaDepthDataset(Dataset):
             listed = index_dir / listed
         names = read_scene_list(listed)
         if not names:
-            raise ValueError(f"{listed}: no scene-info names listed")
+            raise UsageError(f"{listed}: no scene-info names listed")
         return cls(root, [index_dir / f"{n}.npz" for n in names], **kwargs)
 
     def __repr__(self) -> str:

@@ -45,6 +45,7 @@ from twoview.data.rendered_scene import (
     render_view,
     texture_indices,
 )
+from twoview.errors import UsageError
 
 __all__ = [
     "ROOM_PLANES",
@@ -124,9 +125,9 @@ class RenderedTwoView(Dataset):
                  textures: Sequence[str] | None = None) -> None:
         super().__init__()
         if split not in SPLIT_CODES:
-            raise ValueError(f"split must be one of {tuple(SPLIT_CODES)}, got {split!r}")
+            raise UsageError(f"split must be one of {tuple(SPLIT_CODES)}, got {split!r}")
         if int(num_pairs) < 0:
-            raise ValueError(f"num_pairs must be >= 0, got {num_pairs}")
+            raise UsageError(f"num_pairs must be >= 0, got {num_pairs}")
         self.split, self.seed, self.num_pairs = split, int(seed), int(num_pairs)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.max_rotation_deg = float(max_rotation_deg)
@@ -137,7 +138,7 @@ class RenderedTwoView(Dataset):
                                                                float(rotation_deg[1]))
         if self.rotation_deg is not None and not 0 <= self.rotation_deg[0] \
                 <= self.rotation_deg[1] <= 90:
-            raise ValueError(f"rotation_deg must satisfy 0 <= min <= max <= 90, got "
+            raise UsageError(f"rotation_deg must satisfy 0 <= min <= max <= 90, got "
                              f"{list(self.rotation_deg)}")
         self.textures = None if textures is None else tuple(str(t) for t in textures)
         self._texture_ids = texture_indices(self.textures)

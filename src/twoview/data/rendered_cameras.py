@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from twoview.data.rendered_scene import ROOM_PLANES, Scene, _look_at, _rot, cast_rays
+from twoview.errors import UsageError
 
 __all__ = ["relative_rotation_deg", "sample_orbit_cameras"]
 
@@ -108,7 +109,7 @@ def sample_orbit_cameras(
     """
     lo, hi = float(rotation_deg[0]), float(rotation_deg[1])
     if not 0.0 <= lo <= hi <= 90.0:
-        raise ValueError(f"rotation_deg must satisfy 0 <= min <= max <= 90, got {[lo, hi]}")
+        raise UsageError(f"rotation_deg must satisfy 0 <= min <= max <= 90, got {[lo, hi]}")
     h, w = int(image_size[0]), int(image_size[1])
     K0, K1 = sample_intrinsics(rng, image_size)
     x_lo, y_floor, z_lo = scene.origin[0]
@@ -141,5 +142,5 @@ def sample_orbit_cameras(
         if ok0 and ok1 and _overlap(scene, K0, K1, T0, T1, pixels, depth0,
                                     (h, w)) >= min_overlap:
             return K0, K1, T0, T1
-    raise ValueError(f"sample_orbit_cameras: no camera pair with rotation in {[lo, hi]} deg "
+    raise UsageError(f"sample_orbit_cameras: no camera pair with rotation in {[lo, hi]} deg "
                      f"and overlap >= {min_overlap} in {max_tries} tries")

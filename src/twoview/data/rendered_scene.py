@@ -16,6 +16,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from twoview.errors import UsageError
+
 __all__ = ["ROOM_PLANES", "TEXTURE_NAMES", "Scene", "cast_rays", "make_scene", "render_view",
            "texture_indices"]
 
@@ -40,7 +42,7 @@ def texture_indices(textures: Sequence[str] | None) -> tuple[int, ...]:
     names = [str(t) for t in textures]
     unknown = sorted(set(names) - set(TEXTURE_NAMES))
     if unknown or not names or len(set(names)) != len(names):
-        raise ValueError(f"textures: expected distinct names from {list(TEXTURE_NAMES)}, "
+        raise UsageError(f"textures: expected distinct names from {list(TEXTURE_NAMES)}, "
                          f"got {names}")
     return tuple(TEXTURE_NAMES.index(n) for n in names)
 

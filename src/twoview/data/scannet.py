@@ -42,6 +42,7 @@ from twoview.data.images import (
     resolve_root,
     scale_intrinsics,
 )
+from twoview.errors import UsageError
 
 __all__ = [
     "INTRINSICS_SIZE",
@@ -77,7 +78,7 @@ def read_scannet_pose(path: str | Path) -> np.ndarray:
     path = check_file(Path(path), "ScanNet pose file")
     pose = np.loadtxt(path, dtype=np.float64)
     if pose.size != 16:
-        raise ValueError(f"{path}: expected a 4x4 pose, got shape {pose.shape}")
+        raise UsageError(f"{path}: expected a 4x4 pose, got shape {pose.shape}")
     return pose.reshape(4, 4)
 
 
@@ -103,14 +104,14 @@ def _load_index(path: Path) -> dict[str, np.ndarray]:
     path = check_file(path, "ScanNet pair index")
     with np.load(path) as data:
         if "name" not in data.files:
-            raise ValueError(f"{path}: a ScanNet pair index needs a 'name' array, has "
+            raise UsageError(f"{path}: a ScanNet pair index needs a 'name' array, has "
                              f"{data.files}")
         out = {k: np.asarray(data[k]) for k in data.files}
     names = out["name"]
     if names.ndim != 2 or names.shape[1] != 4:
-        raise ValueError(f"{path}: 'name' must be (P, 4), got {names.shape}")
+        raise UsageError(f"{path}: 'name' must be (P, 4), got {names.shape}")
     if "rel_pose" in out and out["rel_pose"].shape != (names.shape[0], 12):
-        raise ValueError(f"{path}: 'rel_pose' must be ({names.shape[0]}, 12), "
+        raise UsageError(f"{path}: 'rel_pose' must be ({names.shape[0]}, 12), "
                          f"got {out['rel_pose'].shape}")
     return out
 
@@ -159,7 +160,7 @@ class ScanNetDataset(Dataset):
     ) -> None:
         super().__init__()
         if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+            raise UsageError(f"mode must be one of {MODES}, got {mode!r}")
         self.root = resolve_root(root, f"{name} dataset root")
         self.mode = mode
         self.name = name
@@ -168,19 +169,19 @@ class ScanNetDataset(Dataset):
         self.load_depth = (mode == "train") if load_depth is None else bool(load_depth)
         paths = [index] if isinstance(index, str | Path) else list(index)
         if not paths:
-            raise ValueError("ScanNetDataset: no index file given")
+            raise UsageError("ScanNetDataset: no index file given")
         parts = [_load_index(Path(p)) for p in paths]
         self.names = np.concatenate([p["name"] for p in parts]).astype(np.int64)
         keep = np.ones(len(self.names), dtype=bool)
         if mode == "test":
             if not all("rel_pose" in p for p in parts):
-                raise ValueError("ScanNetDataset(mode='test') needs 'rel_pose' in every index")
+                raise UsageError("ScanNetDataset(mode='test') needs 'rel_pose' in every index")
             self.rel_pose = np.concatenate([p["rel_pose"] for p in parts]).astype(np.float64)
         else:
             self.rel_pose = None
         if min_overlap_score is not None:
             if not all("score" in p for p in parts):
-                raise ValueError("min_overlap_score needs a 'score' array in every index")
+                raise UsageError("min_overlap_score needs a 'score' array in every index")
             keep &= np.concatenate([p["score"] for p in parts]) >= float(min_overlap_score)
         self._rows = np.flatnonzero(keep)
         intr = check_file(Path(intrinsics), "ScanNet intrinsics.npz")
@@ -190,7 +191,7 @@ class ScanNetDataset(Dataset):
         missing = sorted({scene_key(s, u) for s, u, _, _ in self.names[self._rows]}
                          - set(self.intrinsics))
         if missing:
-            raise ValueError(f"{intr}: no intrinsics for scenes {missing[:5]}")
+            raise UsageError(f"{intr}: no intrinsics for scenes {missing[:5]}")
         h, w = self.image_size
         self._k_scale = (INTRINSICS_SIZE[1] / w, INTRINSICS_SIZE[0] / h)
 
@@ -215,7 +216,7 @@ class ScanNetDataset(Dataset):
         # the export's depth is 640x480 and its colour 1296x968: the same aspect, not size
         color_hw = (round(float(scale[1]) * h), round(float(scale[0]) * w))
         if abs(depth.shape[1] * color_hw[0] / (depth.shape[0] * color_hw[1]) - 1.0) > 0.02:
-            raise ValueError(f"{path}: depth is {depth.shape[0]}x{depth.shape[1]} (H x W), "
+            raise UsageError(f"{path}: depth is {depth.shape[0]}x{depth.shape[1]} (H x W), "
                              f"not the aspect of its colour image {color_hw[0]}x{color_hw[1]}")
         return torch.from_numpy(resize_depth(depth, (w, h)))
 

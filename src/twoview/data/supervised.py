@@ -24,6 +24,7 @@ from torch.utils.data import Dataset
 
 from twoview.data.depth_matches import gt_matches
 from twoview.data.rendered import SPLIT_CODES
+from twoview.errors import UsageError
 from twoview.geometry.warp import warp_points
 
 __all__ = ["WithGTMatches", "virtual_matches"]
@@ -85,7 +86,7 @@ class WithGTMatches(Dataset):
                  depth_tol: float = 0.05, seed: int = 0) -> None:
         super().__init__()
         if int(num) < 8:
-            raise ValueError(f"num must be >= 8 (the 8-point minimum), got {num}")
+            raise UsageError(f"num must be >= 8 (the 8-point minimum), got {num}")
         self.dataset = dataset
         self.num = int(num)
         self.min_depth_matches = int(min_depth_matches)

@@ -53,6 +53,7 @@ from twoview.data.synthetic_scene import (
     skew,
     visible_points,
 )
+from twoview.errors import UsageError
 
 __all__ = [
     "SPLITS",
@@ -258,7 +259,7 @@ class SyntheticTwoView(Dataset):
             raise TypeError(f"unknown SyntheticConfig fields {unknown}; valid: {sorted(fields)}")
         self.config = dataclasses.replace(SPLITS[self.split], **overrides)
         if int(seed) < 0:
-            raise ValueError(f"seed must be non-negative, got {seed}")
+            raise UsageError(f"seed must be non-negative, got {seed}")
         self.seed = int(seed)
         self.max_matches = self.config.padded_length
         prefix = self.split if self.split.startswith("synthetic_") else f"synthetic_{self.split}"

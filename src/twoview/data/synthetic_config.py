@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from twoview.errors import UsageError
+
 __all__ = ["SPLITS", "SPLIT_CODES", "SyntheticConfig", "resolve_split"]
 
 _RANGE_FIELDS = (
@@ -91,7 +93,7 @@ class SyntheticConfig:
             try:
                 value = tuple(getattr(self, name))
             except TypeError as err:
-                raise ValueError(
+                raise UsageError(
                     f"{name}: expected a sequence, got {getattr(self, name)!r}"
                 ) from err
             if name in ("num_matches", "image_size"):
@@ -99,30 +101,30 @@ class SyntheticConfig:
             else:
                 value = tuple(float(v) for v in value)
             if name in _RANGE_FIELDS and len(value) != 2:
-                raise ValueError(f"{name}: expected (lo, hi), got {value}")
+                raise UsageError(f"{name}: expected (lo, hi), got {value}")
             object.__setattr__(self, name, value)
         for name in _RANGE_FIELDS:
             lo, hi = getattr(self, name)
             if not lo <= hi:
-                raise ValueError(f"{name}: expected lo <= hi, got {(lo, hi)}")
+                raise UsageError(f"{name}: expected lo <= hi, got {(lo, hi)}")
         if self.num_matches[0] < 1:
-            raise ValueError(f"num_matches must be >= 1, got {self.num_matches}")
+            raise UsageError(f"num_matches must be >= 1, got {self.num_matches}")
         if not (0.0 <= self.outlier_ratio[0] and self.outlier_ratio[1] <= 1.0):
-            raise ValueError(f"outlier_ratio must lie in [0, 1], got {self.outlier_ratio}")
+            raise UsageError(f"outlier_ratio must lie in [0, 1], got {self.outlier_ratio}")
         if self.noise_px[0] < 0:
-            raise ValueError(f"noise_px must be >= 0, got {self.noise_px}")
+            raise UsageError(f"noise_px must be >= 0, got {self.noise_px}")
         if len(self.outlier_weights) != 4 or min(self.outlier_weights) < 0:
-            raise ValueError(f"outlier_weights: 4 non-negative values, got {self.outlier_weights}")
+            raise UsageError(f"outlier_weights: 4 non-negative values, got {self.outlier_weights}")
         if self.outlier_ratio[1] > 0 and sum(self.outlier_weights) <= 0:
-            raise ValueError("outlier_weights must not all be zero when outliers are drawn")
+            raise UsageError("outlier_weights must not all be zero when outliers are drawn")
         if self.max_matches is not None and self.max_matches < self.num_matches[1]:
-            raise ValueError(
+            raise UsageError(
                 f"max_matches={self.max_matches} < num_matches upper bound {self.num_matches[1]}"
             )
         if self.num_pairs < 0 or self.num_gt < 1 or len(self.image_size) != 2:
-            raise ValueError("num_pairs >= 0, num_gt >= 1 and image_size = (H, W) required")
+            raise UsageError("num_pairs >= 0, num_gt >= 1 and image_size = (H, W) required")
         if self.depth_range[0] <= 0 or self.focal_px[0] <= 0:
-            raise ValueError("depth_range and focal_px must be positive")
+            raise UsageError("depth_range and focal_px must be positive")
 
     @property
     def padded_length(self) -> int:
@@ -169,6 +171,6 @@ def resolve_split(split: str) -> str:
         if cand in SPLITS:
             return cand
     valid = ", ".join(f"{k!r}" for k in SPLITS)
-    raise ValueError(
+    raise UsageError(
         f"unknown synthetic split {split!r}; valid: {valid} (the 'synthetic_' prefix is optional)"
     )

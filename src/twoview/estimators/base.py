@@ -26,6 +26,8 @@ import cv2
 import numpy as np
 import torch
 
+from twoview.errors import UsageError
+
 __all__ = [
     "ESTIMATORS",
     "Estimator",
@@ -267,7 +269,7 @@ def requires_checkpoint(name: str) -> bool:
     """Whether the registered estimator ``name`` is built from a trained checkpoint (``ckpt``).
 
     Raises:
-        ValueError: unknown name (the message lists the valid names).
+        UsageError: unknown name (the message lists the valid names).
     """
     _check_name(name)
     return "ckpt" in inspect.signature(ESTIMATORS[name]).parameters
@@ -275,7 +277,7 @@ def requires_checkpoint(name: str) -> bool:
 
 def _check_name(name: str) -> None:
     if name not in ESTIMATORS:
-        raise ValueError(
+        raise UsageError(
             f"unknown estimator {name!r}; valid: {', '.join(available_estimators())}"
         )
 
@@ -296,7 +298,8 @@ def build(name: str, **overrides: Any) -> Estimator:
         The estimator.
 
     Raises:
-        ValueError: unknown name (the message lists the valid names).
+        UsageError: unknown name (the message lists the valid names), or a setting the
+            estimator rejects.
         TypeError: an override the estimator does not accept.
     """
     _check_name(name)

@@ -5,7 +5,8 @@ a dict with ``hyper_parameters``, plain data whose ``model`` entry is the head's
 ``_target_`` config, and ``state_dict``, whose ``head.*`` entries are the head's weights.
 :func:`head_from_checkpoint` rebuilds the head from those two, so the estimators (and the
 end-to-end module's ``head_weights``) load heads without importing :mod:`twoview.lit`.
-Every problem with the file is a one-line error naming it.
+Every problem with the file is a one-line error naming it: FileNotFoundError when it is
+missing, :class:`~twoview.errors.UsageError` (a ValueError) when it cannot be used.
 
 Example:
     >>> head, hparams = head_from_checkpoint("outputs/.../checkpoints/last.ckpt")
@@ -22,6 +23,8 @@ from typing import Any
 import torch
 from hydra.utils import instantiate
 from torch import Tensor, nn
+
+from twoview.errors import UsageError
 
 __all__ = ["head_from_checkpoint", "head_state_dict", "read_checkpoint"]
 
@@ -45,7 +48,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: if ``path`` is not a file.
-        ValueError: naming the file, when it cannot be read as a PyTorch checkpoint
+        UsageError: naming the file, when it cannot be read as a PyTorch checkpoint
             (corrupt, truncated or not a checkpoint) or holds no ``state_dict``.
     """
     path = Path(path)
@@ -54,10 +57,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises RuntimeError, UnpicklingError, EOFError, KeyError...
-        raise ValueError(f"{path}: not a readable checkpoint, the file is corrupt or truncated "
+        raise UsageError(f"{path}: not a readable checkpoint, the file is corrupt or truncated "
                          f"({_first_line(err)})") from err
     if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), Mapping):
-        raise ValueError(f"{path}: not a Lightning checkpoint (no 'state_dict' dict)")
+        raise UsageError(f"{path}: not a Lightning checkpoint (no 'state_dict' dict)")
     return ckpt
 
 
@@ -70,13 +73,13 @@ def head_state_dict(path: str | Path, ckpt: Mapping[str, Any] | None = None
         ckpt: its dict, when already read.
 
     Raises:
-        FileNotFoundError, ValueError: see :func:`read_checkpoint`; ValueError also when the
+        FileNotFoundError, UsageError: see :func:`read_checkpoint`; UsageError also when the
             checkpoint holds no ``head.*`` weights.
     """
     state = (read_checkpoint(path) if ckpt is None else ckpt)["state_dict"]
     head = {k[len("head."):]: v for k, v in state.items() if k.startswith("head.")}
     if not head:
-        raise ValueError(f"{path}: the checkpoint holds no 'head.*' weights")
+        raise UsageError(f"{path}: the checkpoint holds no 'head.*' weights")
     return head
 
 
@@ -97,32 +100,32 @@ def head_from_checkpoint(path: str | Path, device: str | torch.device = "cpu"
 
     Raises:
         FileNotFoundError: if ``path`` is not a file.
-        ValueError: naming the file, when it is unreadable, is a matcher-only
+        UsageError: naming the file, when it is unreadable, is a matcher-only
             (MatcherModule) checkpoint, has no head config, or its weights do not fit the
             head that config builds.
     """
     ckpt = read_checkpoint(path)
     hparams = ckpt.get("hyper_parameters") or {}
     if not isinstance(hparams, Mapping):
-        raise ValueError(f"{path}: 'hyper_parameters' is not a dict")
+        raise UsageError(f"{path}: 'hyper_parameters' is not a dict")
     model = hparams.get("model")
     if model is None and "matcher" in hparams:
-        raise ValueError(f"{path} is a matcher checkpoint (MatcherModule): it has no "
+        raise UsageError(f"{path} is a matcher checkpoint (MatcherModule): it has no "
                          "geometry head; use it as matcher weights instead")
     if not isinstance(model, Mapping) or "_target_" not in model:
-        raise ValueError(f"{path}: not a geometry-head checkpoint (no '_target_' config in "
+        raise UsageError(f"{path}: not a geometry-head checkpoint (no '_target_' config in "
                          "hyper_parameters.model)")
     try:
         head = instantiate(dict(model))
     except Exception as err:  # hydra wraps every constructor error in InstantiationException
-        raise ValueError(f"{path}: cannot build the head of hyper_parameters.model "
+        raise UsageError(f"{path}: cannot build the head of hyper_parameters.model "
                          f"({_first_line(err)})") from err
     if not isinstance(head, nn.Module):
-        raise ValueError(f"{path}: hyper_parameters.model builds a {type(head).__name__}, "
+        raise UsageError(f"{path}: hyper_parameters.model builds a {type(head).__name__}, "
                          "not a torch module")
     try:
         head.load_state_dict(head_state_dict(path, ckpt), strict=True)
     except RuntimeError as err:
-        raise ValueError(f"{path}: the head weights do not fit the head of "
+        raise UsageError(f"{path}: the head weights do not fit the head of "
                          f"hyper_parameters.model ({_first_line(err)})") from err
     return head.to(device).eval(), dict(hparams)

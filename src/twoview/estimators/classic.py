@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from twoview.errors import UsageError
 from twoview.estimators.base import Estimator, EstimatorFailure, EstimatorResult, register
 from twoview.estimators.opencv import normalize_by_intrinsics
 from twoview.geometry import (
@@ -146,11 +147,11 @@ class IHLSEstimator(Estimator):
         vote_px: float | None = None,
     ) -> None:
         if init not in INITS:
-            raise ValueError(f"init must be one of {', '.join(INITS)}; got {init!r}")
+            raise UsageError(f"init must be one of {', '.join(INITS)}; got {init!r}")
         if not 0 < p <= 2:
-            raise ValueError(f"p must lie in (0, 2], got {p}")
+            raise UsageError(f"p must lie in (0, 2], got {p}")
         if not eps > 0:
-            raise ValueError(f"eps must be > 0, got {eps}")
+            raise UsageError(f"eps must be > 0, got {eps}")
         self.p = float(p)
         self.eps = float(eps)
         self.init = init

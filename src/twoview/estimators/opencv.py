@@ -21,6 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from twoview.errors import UsageError
 from twoview.estimators.base import Estimator, EstimatorFailure, EstimatorResult, register
 
 __all__ = [
@@ -116,9 +117,9 @@ class _KNormalizedEssential(Estimator):
         self, threshold_px: float, prob: float, max_iters: int, reuse_mask: bool
     ) -> None:
         if not threshold_px > 0:
-            raise ValueError(f"threshold_px must be > 0, got {threshold_px}")
+            raise UsageError(f"threshold_px must be > 0, got {threshold_px}")
         if not 0 < prob < 1:
-            raise ValueError(f"prob must lie in (0, 1), got {prob}")
+            raise UsageError(f"prob must lie in (0, 1), got {prob}")
         self.threshold_px = float(threshold_px)
         self.prob = float(prob)
         self.max_iters = int(max_iters)
@@ -226,9 +227,9 @@ class MagsacPxEstimator(Estimator):
 
     def __init__(self, threshold_px: float = 0.75, prob: float = 0.99999) -> None:
         if not threshold_px > 0:
-            raise ValueError(f"threshold_px must be > 0, got {threshold_px}")
+            raise UsageError(f"threshold_px must be > 0, got {threshold_px}")
         if not 0 < prob < 1:
-            raise ValueError(f"prob must lie in (0, 1), got {prob}")
+            raise UsageError(f"prob must lie in (0, 1), got {prob}")
         self.threshold_px = float(threshold_px)
         self.prob = float(prob)
 

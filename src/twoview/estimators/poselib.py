@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from twoview.errors import UsageError
 from twoview.estimators.base import Estimator, EstimatorFailure, EstimatorResult, register
 from twoview.estimators.opencv import essential_to_fundamental
 from twoview.geometry.poselib_bridge import relative_pose
@@ -60,14 +61,14 @@ class PoseLibEstimator(Estimator):
         refine_iterations: int = 100,
     ) -> None:
         if not threshold_px > 0:
-            raise ValueError(f"threshold_px must be > 0, got {threshold_px}")
+            raise UsageError(f"threshold_px must be > 0, got {threshold_px}")
         if not 0 < success_prob < 1:
-            raise ValueError(f"success_prob must lie in (0, 1), got {success_prob}")
+            raise UsageError(f"success_prob must lie in (0, 1), got {success_prob}")
         if not 0 <= int(min_iterations) <= int(max_iterations) or int(max_iterations) < 1:
-            raise ValueError("need 0 <= min_iterations <= max_iterations and max_iterations "
+            raise UsageError("need 0 <= min_iterations <= max_iterations and max_iterations "
                              f">= 1, got {min_iterations}, {max_iterations}")
         if int(refine_iterations) < 0 or int(seed) < 0:
-            raise ValueError(f"refine_iterations and seed must be >= 0, got "
+            raise UsageError(f"refine_iterations and seed must be >= 0, got "
                              f"{refine_iterations}, {seed}")
         self.threshold_px = float(threshold_px)
         self.max_iterations = int(max_iterations)

@@ -7,6 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.ops import Backward, EpipolarRows, IHLSResult, ihls_solve
 
 __all__ = ["IHLSSolver"]
@@ -48,15 +49,15 @@ class IHLSSolver(nn.Module):
         super().__init__()
         p, eps = float(p), float(eps)
         if not 0.0 < p <= 2.0 or (learn_p and p == 2.0):
-            raise ValueError(f"p: must lie in (0, 2] ((0, 2) when learned), got {p}")
+            raise UsageError(f"p: must lie in (0, 2] ((0, 2) when learned), got {p}")
         if not eps > 0.0:
-            raise ValueError(f"eps: must be > 0, got {eps}")
+            raise UsageError(f"eps: must be > 0, got {eps}")
         if max_iters < 0:
-            raise ValueError(f"max_iters: must be >= 0, got {max_iters}")
+            raise UsageError(f"max_iters: must be >= 0, got {max_iters}")
         if tol < 0:
-            raise ValueError(f"tol: must be >= 0, got {tol}")
+            raise UsageError(f"tol: must be >= 0, got {tol}")
         if backward not in tuple(Backward):
-            raise ValueError(f"backward: must be 'implicit' or 'unrolled', got {backward!r}")
+            raise UsageError(f"backward: must be 'implicit' or 'unrolled', got {backward!r}")
         self.max_iters = int(max_iters)
         self.tol = float(tol)
         self.backward = Backward(backward).value

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from twoview.data import SYNTHETIC_TAU_SCHEMA
+from twoview.errors import UsageError
 
 __all__ = ["SYNTHETIC_TAU_SCHEMA", "check_tau_schema", "resolve_tau_schema"]
 
@@ -33,11 +34,11 @@ def resolve_tau_schema(tau_schema: Sequence[str] | None) -> tuple[str, ...]:
     if tau_schema is None:
         return SYNTHETIC_TAU_SCHEMA
     if isinstance(tau_schema, str):
-        raise ValueError(f"tau_schema: expected {TAU_WIDTH} channel names, got the string "
+        raise UsageError(f"tau_schema: expected {TAU_WIDTH} channel names, got the string "
                          f"{tau_schema!r}")
     names = tuple(str(c) for c in tau_schema)
     if len(names) != TAU_WIDTH or len(set(names)) != TAU_WIDTH or not all(names):
-        raise ValueError(f"tau_schema: expected {TAU_WIDTH} distinct channel names, got "
+        raise UsageError(f"tau_schema: expected {TAU_WIDTH} distinct channel names, got "
                          f"{list(names)}")
     return names
 
@@ -62,6 +63,6 @@ def check_tau_schema(expected: Sequence[str], given: Any, use_tau: bool = True) 
     expected = tuple(expected)
     for schema in schemas:
         if schema is not None and tuple(schema) != expected:
-            raise ValueError(
+            raise UsageError(
                 f"tau schema mismatch: the head reads tau {list(expected)} but was given tau "
                 f"{list(schema)}; use a head trained on these matches (model.tau_schema)")

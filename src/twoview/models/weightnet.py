@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
+
 __all__ = ["ContextNorm", "MaskedBatchNorm1d", "Packing", "WeightNet"]
 
 
@@ -130,7 +132,7 @@ class ContextNorm(nn.Module):
     def __init__(self, eps: float = 1e-5) -> None:
         super().__init__()
         if eps <= 0:
-            raise ValueError(f"eps: must be > 0, got {eps}")
+            raise UsageError(f"eps: must be > 0, got {eps}")
         self.eps = float(eps)
 
     def forward(self, x: Tensor, packing: Packing) -> Tensor:
@@ -270,9 +272,9 @@ class WeightNet(nn.Module):
         super().__init__()
         widths = tuple(int(w) for w in widths)
         if in_channels < 1:
-            raise ValueError(f"in_channels: must be >= 1, got {in_channels}")
+            raise UsageError(f"in_channels: must be >= 1, got {in_channels}")
         if len(widths) == 0 or min(widths) < 1:
-            raise ValueError(f"widths: need at least one positive width, got {widths}")
+            raise UsageError(f"widths: need at least one positive width, got {widths}")
         self.in_channels = int(in_channels)
         self.widths = widths
         chans = (self.in_channels, *widths)

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import symmetric_epipolar_distance, weighted_eight_point
 from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, check_matches, hartley_features
 from twoview.models.tau_schema import check_tau_schema, resolve_tau_schema
@@ -79,14 +80,14 @@ class DFEHead(nn.Module):
     ) -> None:
         super().__init__()
         if g_init.in_channels != INIT_CHANNELS:
-            raise ValueError(f"g_init: expected in_channels={INIT_CHANNELS}, "
+            raise UsageError(f"g_init: expected in_channels={INIT_CHANNELS}, "
                              f"got {g_init.in_channels}")
         if g_ref.in_channels != REF_CHANNELS:
-            raise ValueError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
+            raise UsageError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
         if iterations < 0:
-            raise ValueError(f"iterations: must be >= 0, got {iterations}")
+            raise UsageError(f"iterations: must be >= 0, got {iterations}")
         if not residual_clamp > 0:
-            raise ValueError(f"residual_clamp: must be > 0, got {residual_clamp}")
+            raise UsageError(f"residual_clamp: must be > 0, got {residual_clamp}")
         self.g_init = g_init
         self.g_ref = g_ref
         self.iterations = int(iterations)

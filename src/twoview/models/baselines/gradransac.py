@@ -35,6 +35,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import fundamental_from_essential, skew, weighted_eight_point
 from twoview.geometry.hypotheses import msac_cost
 from twoview.losses import TwoViewLoss
@@ -123,13 +124,13 @@ class GradRansacHead(nn.Module):
     ) -> None:
         super().__init__()
         if scorer.in_channels != INIT_CHANNELS:
-            raise ValueError(f"scorer: expected in_channels={INIT_CHANNELS}, "
+            raise UsageError(f"scorer: expected in_channels={INIT_CHANNELS}, "
                              f"got {scorer.in_channels}")
         if num_hypotheses < 1 or sample_size < 8:
-            raise ValueError(f"num_hypotheses >= 1 and sample_size >= 8 required, got "
+            raise UsageError(f"num_hypotheses >= 1 and sample_size >= 8 required, got "
                              f"{num_hypotheses}, {sample_size}")
         if not (tau > 0 and inlier_threshold_px > 0 and score_temperature > 0):
-            raise ValueError("tau, inlier_threshold_px and score_temperature must be > 0")
+            raise UsageError("tau, inlier_threshold_px and score_temperature must be > 0")
         self.scorer = scorer
         self.num_hypotheses = int(num_hypotheses)
         self.sample_size = int(sample_size)
@@ -254,7 +255,7 @@ class ExpectedTwoViewLoss(TwoViewLoss):
     ) -> None:
         super().__init__(lambda_cls=lambda_cls, **kwargs)
         if not (inlier_threshold_px > 0 and score_temperature > 0):
-            raise ValueError("inlier_threshold_px and score_temperature must be > 0")
+            raise UsageError("inlier_threshold_px and score_temperature must be > 0")
         self.inlier_threshold_px = float(inlier_threshold_px)
         self.score_temperature = float(score_temperature)
 

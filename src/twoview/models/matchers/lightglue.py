@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.models.matchers.base import Matcher, Matches, _as_mask_batch, as_image_batch
 from twoview.models.matchers.pretrained import load_weights
 
@@ -98,7 +99,7 @@ def _build_lightglue(features: str, filter_threshold: float, depth_confidence: f
     state, _ = lightglue_state_dict(features)
     result = model.load_state_dict(state, strict=False)
     if set(result.missing_keys) != DERIVED_KEYS or result.unexpected_keys:
-        raise ValueError(f"{LIGHTGLUE_FILES[features]}: keys do not match kornia's LightGlue "
+        raise UsageError(f"{LIGHTGLUE_FILES[features]}: keys do not match kornia's LightGlue "
                          f"(missing {result.missing_keys}, unexpected {result.unexpected_keys})")
     return model.eval()
 
@@ -153,11 +154,11 @@ class LightGlueMatcher(Matcher, nn.Module):
     ) -> None:
         nn.Module.__init__(self)
         if features not in FEATURES:
-            raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
+            raise UsageError(f"features must be one of {FEATURES}, got {features!r}")
         if int(max_keypoints) < 1:
-            raise ValueError(f"max_keypoints must be >= 1, got {max_keypoints}")
+            raise UsageError(f"max_keypoints must be >= 1, got {max_keypoints}")
         if image_size is not None and int(image_size) < 32:
-            raise ValueError(f"image_size must be >= 32 or None, got {image_size}")
+            raise UsageError(f"image_size must be >= 32 or None, got {image_size}")
         self.features = features
         self.max_keypoints = int(max_keypoints)
         self.detection_threshold = float(detection_threshold)

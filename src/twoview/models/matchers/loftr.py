@@ -46,6 +46,7 @@ from kornia.feature.loftr.loftr import default_cfg
 from kornia.feature.loftr.utils.coarse_matching import compute_max_candidates
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.models.matchers.base import Matcher, Matches
 from twoview.models.matchers.loftr_weights import read_state_dict
 
@@ -108,9 +109,9 @@ class LoFTRMatcher(Matcher, nn.Module):
     ) -> None:
         nn.Module.__init__(self)
         if config not in LOFTR_CONFIGS:
-            raise ValueError(f"config must be one of {LOFTR_CONFIGS}, got {config!r}")
+            raise UsageError(f"config must be one of {LOFTR_CONFIGS}, got {config!r}")
         if int(border_removal) < 0:
-            raise ValueError(f"border_removal must be >= 0, got {border_removal}")
+            raise UsageError(f"border_removal must be >= 0, got {border_removal}")
         self.config = config
         self.coarse_threshold = float(coarse_threshold)
         self.border_removal = int(border_removal)
@@ -168,12 +169,12 @@ class LoFTRMatcher(Matcher, nn.Module):
         missing = sorted(set(own) - set(sd))
         unexpected = sorted(set(sd) - set(own))
         if missing or unexpected:
-            raise ValueError(f"LoFTR checkpoint {str(path)!r} does not match the model: "
+            raise UsageError(f"LoFTR checkpoint {str(path)!r} does not match the model: "
                              f"missing keys {missing}, unexpected keys {unexpected}")
         wrong = [f"{k}: {tuple(sd[k].shape)} vs {tuple(v.shape)}" for k, v in own.items()
                  if tuple(sd[k].shape) != tuple(v.shape)]
         if wrong:
-            raise ValueError(f"LoFTR checkpoint {str(path)!r}: shape mismatch {wrong}")
+            raise UsageError(f"LoFTR checkpoint {str(path)!r}: shape mismatch {wrong}")
         nn.Module.load_state_dict(self.loftr, sd, strict=True)
         self.weights = str(path)
 

@@ -32,6 +32,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.models.matchers.loftr_supervision import check_tensor_shape, fine_supervision
 
 __all__ = ["LoFTRLoss"]
@@ -64,9 +65,9 @@ class LoFTRLoss(nn.Module):
                  neg_weight: float = 1.0, fine_correct_thr: float = 1.0) -> None:
         super().__init__()
         if focal_gamma < 0:
-            raise ValueError(f"focal_gamma must be >= 0, got {focal_gamma}")
+            raise UsageError(f"focal_gamma must be >= 0, got {focal_gamma}")
         if fine_correct_thr <= 0:
-            raise ValueError(f"fine_correct_thr must be > 0, got {fine_correct_thr}")
+            raise UsageError(f"fine_correct_thr must be > 0, got {fine_correct_thr}")
         self.coarse_weight, self.fine_weight = float(coarse_weight), float(fine_weight)
         self.focal_alpha, self.focal_gamma = float(focal_alpha), float(focal_gamma)
         self.pos_weight, self.neg_weight = float(pos_weight), float(neg_weight)

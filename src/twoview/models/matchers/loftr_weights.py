@@ -10,6 +10,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from twoview.errors import UsageError
+
 __all__ = ["convert_state_dict", "read_state_dict"]
 
 _PREFIXES = ("matcher.", "loftr.")
@@ -33,13 +35,13 @@ def convert_state_dict(checkpoint: Mapping[str, Any]) -> dict[str, Tensor]:
     """
     sd = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, Mapping) else None
     if not isinstance(sd, Mapping):
-        raise ValueError(f"LoFTR checkpoint: expected a state dict (mapping), got {type(sd)}")
+        raise UsageError(f"LoFTR checkpoint: expected a state dict (mapping), got {type(sd)}")
     if any(str(k).startswith("matcher.loftr.") for k in sd):  # a twoview module checkpoint
         sd = {k: v for k, v in sd.items() if str(k).startswith("matcher.loftr.")}
     out: dict[str, Tensor] = {}
     for key, value in sd.items():
         if not isinstance(value, Tensor):
-            raise ValueError(f"LoFTR checkpoint: entry {key!r} is {type(value).__name__}, "
+            raise UsageError(f"LoFTR checkpoint: entry {key!r} is {type(value).__name__}, "
                              "not a tensor")
         name = str(key)
         for prefix in _PREFIXES:
@@ -64,12 +66,12 @@ def read_state_dict(path: str | Path, config: str) -> dict[str, Tensor]:
     # the two official models share one architecture: only the file name tells them apart
     other = "outdoor" if config.startswith("indoor") else "indoor"
     if other in Path(path).name.lower():
-        raise ValueError(f"LoFTR weights {str(path)!r} are named for the {other} model but "
+        raise UsageError(f"LoFTR weights {str(path)!r} are named for the {other} model but "
                          f"config is {config!r} (MegaDepth: outdoor, ScanNet: indoor)")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        raise ValueError(
+        raise UsageError(
             f"refusing to load LoFTR checkpoint {str(path)!r}: it is not a weights-only "
             "file (torch.load(weights_only=True) rejected it; it holds Python objects "
             f"other than tensors and plain containers): {exc}") from exc

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from twoview.errors import UsageError
 from twoview.models.matchers.base import TAU_CHANNELS, Matcher, Matches
 
 __all__ = ["Keypoints", "SIFTMatcher"]
@@ -90,9 +91,9 @@ class SIFTMatcher(Matcher):
         sigma: float = 1.6,
     ) -> None:
         if max_keypoints is not None and int(max_keypoints) < 1:
-            raise ValueError(f"max_keypoints must be >= 1 or None, got {max_keypoints}")
+            raise UsageError(f"max_keypoints must be >= 1 or None, got {max_keypoints}")
         if not 0.0 < float(ratio) <= 1.0:
-            raise ValueError(f"ratio must lie in (0, 1], got {ratio}")
+            raise UsageError(f"ratio must lie in (0, 1], got {ratio}")
         self.max_keypoints = None if max_keypoints is None else int(max_keypoints)
         self.ratio = float(ratio)
         self.mutual = bool(mutual)
