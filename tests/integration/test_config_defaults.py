@@ -44,9 +44,7 @@ YAMLS = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "conf").rglob("*.
 OVERRIDE_GROUPS = ("experiment", "hparams_search", "debug", "stage", "trainer", "hydra")
 """conf/<group>/ whose files override settings for one run: no default comparison."""
 
-OWNED_ELSEWHERE = {
-    "conf/data/synthetic.yaml",
-}
+OWNED_ELSEWHERE: set[str] = set()
 """Files whose disagreements the learned-pipeline refactor fixes (in its classes or its
 configs): expected to fail until then."""
 

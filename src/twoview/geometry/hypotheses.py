@@ -1,7 +1,7 @@
 """Hypothesize-and-verify building blocks: minimal-sample fundamental matrices and MSAC costs.
 
 Both are batched over pairs (B) and hypotheses (H) and run in float64. Used by the guided
-initialisation of the learned head (:class:`twoview.models.GuidedHypothesisInit`) and by the
+initialisation of the learned head (:class:`twoview.models.GuidedStart`) and by the
 ∇-RANSAC baseline's scoring.
 """
 

@@ -70,7 +70,7 @@ class SyntheticDataModule(SplitLoaders):
         batch_size: int = 16,
         num_workers: int = 0,
         seed: int = 0,
-        cache: bool = False,
+        cache: bool = True,
     ) -> None:
         super().__init__()
         self.split_kwargs = {"train": _kwargs(train), "val": _kwargs(val),
