@@ -55,6 +55,11 @@ def test_bad_settings_unknown_names_and_missing_files_are_one_line(tmp_path: Pat
     assert str(tmp_path / "x.npz") in _exit_line(_raise, FileNotFoundError(tmp_path / "x.npz"))
 
 
+def test_an_unset_required_setting_is_one_line() -> None:
+    cfg = OmegaConf.create({"data": {"root": "???"}})
+    assert "a required setting is missing" in _exit_line(lambda: cfg.data.root)
+
+
 def test_a_loader_workers_usage_error_is_its_message() -> None:
     copy = UsageError("Caught UsageError in DataLoader worker process 0.\nOriginal Traceback "
                       "(most recent call last):\n  File \"x.py\", line 1, in f\n"
