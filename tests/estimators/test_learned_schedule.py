@@ -194,3 +194,14 @@ def test_pose_of_estimate_recovers_the_gt_and_flags_a_non_finite_f() -> None:
     assert finite.tolist() == [True, False]
     assert float(err_R[0]) < 0.05 and float(err_t[0]) < 0.05  # F_gt is float32
     assert bool(torch.isfinite(R).all())  # a flagged pair still gets a finite placeholder
+
+
+def test_ckpt_reaches_every_plain_learned_estimator_config() -> None:
+    """compare=[...] ckpt=PATH: learned and its presets get PATH; a labelled row and the
+    other heads' estimators name their own checkpoints."""
+    from twoview.runner import with_default_checkpoint
+
+    out = with_default_checkpoint(["learned", "learned_fast", "learned@seed1", "poselib", "dfe"],
+                                  {"learned_fast": "other.ckpt"}, "head.ckpt")
+    assert out == {"learned": "head.ckpt", "learned_fast": "other.ckpt"}
+    assert with_default_checkpoint(["learned"], {}, None) == {}

@@ -93,8 +93,8 @@ def test_default_train_config_instantiates() -> None:
     module = instantiate(cfg.module)
     datamodule = instantiate(cfg.data)
     assert module.head.iterations == cfg.model.iterations
-    assert type(module.head.init).__name__ == "GuidedStart"
-    assert module.head.init.num_hypotheses == cfg.model.init.num_hypotheses
+    assert type(module.head.start).__name__ == "GuidedStart"
+    assert module.head.start.num_hypotheses == cfg.model.start.num_hypotheses
     assert datamodule.hparams.batch_size == cfg.data.batch_size
     for name in ("model_checkpoint", "lr_monitor"):
         instantiate(cfg.callbacks[name])

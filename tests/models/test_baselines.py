@@ -224,10 +224,10 @@ def test_experiment_configs_compose(name):
 
 def test_trained_baselines_report_their_settings() -> None:
     """Results tables call settings() on every estimator: the DFE and grad-RANSAC heads have
-    no refinement-step count or start of their own, and must still report."""
+    no start or schedule of their own: neither is reported, and they still report."""
     b = _batch(1, lo=64, hi=96)
     for name, head in (("dfe", _dfe(8, 2)), ("gradransac", _grad(8, 16))):
         est = build(name, head=head)
         settings = est.settings()
-        assert "eval_iterations" not in settings and "num_hypotheses" not in settings
+        assert not {"start", "schedule"} & set(settings)
         assert len(est.estimate_batch(b)) == 1

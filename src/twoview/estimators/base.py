@@ -121,7 +121,7 @@ class Estimator:
     min_matches: int = 5
     reported: tuple[str, ...] = ()
     """Attributes that results tables report (a threshold, a test-time knob); a dotted name
-    such as ``"head.eval_iterations"`` reads an attribute of an attribute."""
+    such as ``"head.iterations"`` reads an attribute of an attribute."""
 
     def settings(self) -> dict[str, Any]:
         """``{name: value}`` of the :attr:`reported` attributes, keyed by their last part.
