@@ -31,7 +31,7 @@ from omegaconf import OmegaConf
 
 from twoview.data import SyntheticTwoView
 from twoview.estimators import Estimator, build
-from twoview.evaluation import BenchmarkResult, evaluate, format_table
+from twoview.evaluation import BenchmarkResult, evaluate_interleaved, format_table
 from twoview.models import (
     INIT_CHANNELS,
     REF_CHANNELS,
@@ -69,19 +69,6 @@ def learned(args: argparse.Namespace, config: str) -> Estimator:
 def variant_row(config: str) -> str:
     """The table name of a variant row."""
     return f"{config} (batched)"
-
-
-def run_rows(rows: list[tuple[str, Estimator, int]], pairs: list[dict], chunk: int,
-             benchmark: str) -> list[BenchmarkResult]:
-    """Each row on every chunk of ``chunk`` pairs in turn; (label, estimator, batch size)."""
-    results = [BenchmarkResult(benchmark=benchmark, estimator=label, settings=est.settings())
-               for label, est, _ in rows]
-    for start in range(0, len(pairs), chunk):
-        part = pairs[start:start + chunk]
-        for (_label, est, bs), res in zip(rows, results, strict=True):
-            out = evaluate(est, part, batch_size=bs, progress=False, benchmark=benchmark)
-            res.per_pair.extend({**p, "id": str(start + i)} for i, p in enumerate(out.per_pair))
-    return results
 
 
 def max_error_gap(a: BenchmarkResult, b: BenchmarkResult) -> float:
@@ -126,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         print("no --ckpt: skipping the learned rows (this script trains nothing)")
     for name in filter(None, args.estimators.split(",")):
         rows.append((name, build_estimator(estimator_config(name)), 1))
-    results = run_rows(rows, pairs, args.batch_size, args.benchmark)
+    results = evaluate_interleaved(rows, pairs, chunk=args.batch_size, progress=False,
+                                   benchmark=args.benchmark)
 
     print(f"## Estimators on the first {len(pairs)} pairs of {args.benchmark} "
           f"(variants: {variants or '-'}; "

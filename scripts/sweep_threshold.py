@@ -46,7 +46,7 @@ from omegaconf import OmegaConf
 from twoview.data import SPLITS, SyntheticTwoView
 from twoview.data.synthetic_config import resolve_split
 from twoview.estimators import Estimator
-from twoview.evaluation import BenchmarkResult, evaluate, format_table
+from twoview.evaluation import BenchmarkResult, evaluate, evaluate_interleaved, format_table
 from twoview.metrics import pose_auc
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -208,16 +208,20 @@ def sweep_grid(estimator: str, grid: dict[str, list[Any]], pairs: list[dict], be
                ckpt: str | None = None, batch_size: int = 1,
                progress: bool = False) -> tuple[list[dict], list[BenchmarkResult]]:
     """Evaluate ``conf/estimator/<estimator>.yaml`` with each combination of ``grid`` set,
-    ``batch_size`` pairs per call."""
-    rows, results = [], []
+    ``batch_size`` pairs per call, the combinations interleaved chunk by chunk (so the
+    machine's load hits each alike and their ms/pair compare)."""
     names = list(grid)
-    for combo in itertools.product(*(grid[k] for k in names)):
-        settings = dict(zip(names, combo, strict=True))
-        label = " ".join(f"{k}={v}" for k, v in settings.items())
-        res = evaluate(build_from_config(estimator, settings, ckpt), pairs, progress=progress,
-                       batch_size=batch_size, benchmark=f"{benchmark} {label}")
+    combos = [dict(zip(names, combo, strict=True))
+              for combo in itertools.product(*(grid[k] for k in names))]
+    labels = [" ".join(f"{k}={v}" for k, v in c.items()) for c in combos]
+    rows_in = [(f"{benchmark} {label}", build_from_config(estimator, c, ckpt), batch_size)
+               for label, c in zip(labels, combos, strict=True)]
+    results = evaluate_interleaved(rows_in, pairs, chunk=batch_size, progress=progress,
+                                   benchmark=benchmark)
+    rows = []
+    for label, settings, res in zip(labels, combos, results, strict=True):
+        res.benchmark, res.estimator = res.estimator, estimator
         rows.append(_row(res, settings=settings))
-        results.append(res)
         print(f"{label}: AUC@5 {rows[-1]['auc@5']:.2f}, {rows[-1]['ms_per_pair']:.1f} ms/pair",
               flush=True)
     return rows, results

@@ -43,7 +43,7 @@ from twoview.geometry import relative_pose_error
 from twoview.metrics import pose_auc, pose_error
 
 __all__ = ["THRESHOLDS", "BenchmarkResult", "evaluate", "format_settings", "format_table",
-           "load_results", "pair_errors"]
+           "evaluate_interleaved", "load_results", "pair_errors"]
 
 THRESHOLDS = (5, 10, 20)
 """AUC thresholds in degrees."""
@@ -246,6 +246,36 @@ def evaluate(
                                      "time_s": float(res.time_s)})
             bar.update(len(idx))
     return out
+
+
+def evaluate_interleaved(
+    rows: Sequence[tuple[str, Estimator, int]], dataset: Any, *, chunk: int,
+    max_pairs: int | None = None, progress: bool = True, benchmark: str | None = None,
+) -> list[BenchmarkResult]:
+    """Several estimators on the same pairs, chunk by chunk: every ``(label, estimator,
+    batch_size)`` row runs on a chunk of ``chunk`` pairs (``batch_size`` pairs per
+    ``estimate_batch`` call) before the next chunk, so a change of the machine's load hits
+    every row alike and their ``ms/pair`` compare within the run.
+
+    Returns:
+        One :class:`BenchmarkResult` per row, in order, each named by its label (the same
+        errors as :func:`evaluate` of that estimator alone).
+    """
+    n = len(dataset) if max_pairs is None else min(int(max_pairs), len(dataset))
+    bench = benchmark or _benchmark_name(dataset)
+    results = [BenchmarkResult(benchmark=bench, estimator=label, settings=est.settings())
+               for label, est, _ in rows]
+    with tqdm(total=n * len(rows), desc=f"{len(rows)} estimators on {bench}",
+              disable=not progress, unit="pair") as bar:
+        for start in range(0, n, chunk):
+            part = [dataset[i] for i in range(start, min(start + chunk, n))]
+            for (_label, est, batch_size), res in zip(rows, results, strict=True):
+                out = evaluate(est, part, batch_size=batch_size, progress=False,
+                               benchmark=bench)
+                res.per_pair.extend(p if "pair_id" in item else {**p, "id": str(start + j)}
+                                    for j, (p, item) in enumerate(zip(out.per_pair, part)))
+                bar.update(len(part))
+    return results
 
 
 def _fmt(x: float, spec: str) -> str:

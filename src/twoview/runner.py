@@ -24,7 +24,7 @@ from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryV
 from twoview import wandb_offline
 from twoview.errors import UsageError
 from twoview.estimators import Estimator, requires_checkpoint
-from twoview.evaluation import evaluate, format_table
+from twoview.evaluation import evaluate, evaluate_interleaved, format_table
 
 log = logging.getLogger("twoview")
 
@@ -257,7 +257,9 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     """Run each estimator on each benchmark (the same pairs), write JSONs and a table.
 
     ``batch_size`` pairs go to each ``estimate_batch`` call (estimators that batch, e.g.
-    ``learned``, run them together; the others loop over them one at a time).
+    ``learned``, run them together; the others loop over them one at a time), and every
+    estimator runs on one such chunk before the next (:func:`evaluate_interleaved`), so
+    their ms/pair share the machine's load.
 
     Each estimator is built from its config, conf/estimator/<name>.yaml. An entry
     ``NAME@LABEL`` is another row of config NAME (e.g. ``learned@seed1``), reported as
@@ -282,15 +284,15 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     for bench_name in benchmarks:
         dataset = _benchmark_dataset(_benchmark_cfg(bench_name, context), max_pairs,
                                      progress=progress)
+        rows = []
         for est_name, (est_cfg, has_ckpt) in configs.items():
             if requires_checkpoint(est_cfg.name) and not has_ckpt:
                 log.warning("no checkpoint for '%s', skipping it", est_name)
                 continue
-            result = evaluate(build_estimator(est_cfg), dataset, max_pairs=max_pairs,
-                              desc=f"{bench_name}/{est_name}", benchmark=bench_name,
-                              batch_size=batch_size, progress=progress)
-            result.estimator = est_name
-            result.write_json(out / bench_name / f"{est_name}.json")
+            rows.append((est_name, build_estimator(est_cfg), batch_size))
+        for result in evaluate_interleaved(rows, dataset, chunk=batch_size, max_pairs=max_pairs,
+                                           progress=progress, benchmark=bench_name):
+            result.write_json(out / bench_name / f"{result.estimator}.json")
             results.append(result)
     print("\n" + format_table(results))
     out.mkdir(parents=True, exist_ok=True)

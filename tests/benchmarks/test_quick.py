@@ -37,17 +37,16 @@ def test_estimators_benchmark_quick(tmp_path):
     assert "## Estimators on the first 8 pairs of synthetic_hard" in proc.stdout
     report = json.loads(out.read_text())
     names = [row["estimator"] for row in report["rows"]]
-    record = json.loads((ROOT / "conf" / "protocol" / "learned_fast.json").read_text())
-    fast = {**record["chosen"], **record["fixed"]}
-    assert len(report["variants"]) == 1
-    fast_row = f"learned {report['variants'][0]} (batched)"
+    assert report["variants"] == ["learned_fast"]
+    fast_row = "learned_fast (batched)"
     assert names == ["learned (batched)", "learned (1 at a time)", fast_row, "magsac_px",
                      "poselib", "ransac"]
     # every row is built from its config, as eval.py builds it (PoseLib at its 2 px)
     settings = {row["estimator"]: row.get("settings", {}) for row in report["rows"]}
     assert settings["poselib"]["threshold_px"] == 2.0
     assert settings["learned (batched)"]["start"] == "poselib"
-    assert {k: settings[fast_row][k] for k in fast} == fast
+    assert settings[fast_row]["schedule"] == ["ihls", "pose"]
+    assert settings["learned (batched)"]["schedule"] == ["ihls", "pose", "pose", "pose"]
     assert all(row["n_pairs"] == 8 and row["ms_per_pair"] > 0 for row in report["rows"])
     assert set(report["ratios"]) == {f"{row} / {ref}" for ref in ("magsac_px", "poselib")
                                      for row in ("learned (batched)", fast_row)}
