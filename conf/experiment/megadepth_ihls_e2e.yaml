@@ -9,20 +9,26 @@
 defaults:
   - base/megadepth_train
   - override /stage: end2end
-  # F_0 and M as in the paper: the weighted 8-point, M = iterations at evaluation too
+  # F_0 and M as in the paper: the weighted 8-point, M = model.iterations at evaluation too
   - override /model/start: eight_point
   - override /estimator: learned
 
 head_weights: null
 matcher:
   weights: ${twoview_first:${ckpt},${loftr_weights}}
-model:
-  eval_iterations: null
 data:
   batch_size: 1
 trainer:
   max_epochs: 16
 module:
+  estimator:
+    start: head
+    schedule: ${twoview_repeat:ihls,${model.iterations}}
   lr: 1.0e-5
   lambda_match: 1.0
   head_weights: ${head_weights}
+# the paper's pipeline at test time and in validation: the head's own start (eight_point)
+# and M = model.iterations IHLS steps, no pose step
+estimator:
+  start: head
+  schedule: ${twoview_repeat:ihls,${model.iterations}}

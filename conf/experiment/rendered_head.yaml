@@ -9,7 +9,7 @@ defaults:
   - override /trainer: cpu
   - override /benchmark: rendered
   - override /estimator: learned
-  # the paper's head: weighted 8-point F_0, M = iterations at evaluation too
+  # the paper's head: weighted 8-point F_0, M = model.iterations at evaluation too
   - override /model/start: eight_point
 
 matcher:
@@ -26,6 +26,9 @@ trainer:
   max_epochs: 1
   limit_train_batches: 50
 module:
+  estimator:
+    start: head
+    schedule: ${twoview_repeat:ihls,${model.iterations}}
   lr: 1.0e-4
   max_matches: 512
 loss:
@@ -34,5 +37,8 @@ loss:
   lambda_cls: 0.0
 solver:
   tol: 1.0e-8
-model:
-  eval_iterations: null
+# the paper's pipeline at test time and in validation: the head's own start (eight_point)
+# and M = model.iterations IHLS steps, no pose step
+estimator:
+  start: head
+  schedule: ${twoview_repeat:ihls,${model.iterations}}

@@ -31,6 +31,16 @@ def first_not_null(*values: object) -> object:
     return next((v for v in values if v is not None), None)
 
 
+def repeat(item: str, count: int) -> list[str]:
+    """``[item] * count``: ``${twoview_repeat:ihls,${model.iterations}}`` is the paper's
+    schedule, M IHLS steps, for the learned estimator."""
+    return [str(item)] * int(count)
+
+
+if not OmegaConf.has_resolver("twoview_repeat"):
+    OmegaConf.register_new_resolver("twoview_repeat", repeat)
+
+
 # ${twoview_first:${ckpt},${loftr_weights}}: e.g. the end-to-end checkpoint at eval, the
 # stage-1 matcher weights at training
 if not OmegaConf.has_resolver("twoview_first"):

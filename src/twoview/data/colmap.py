@@ -35,6 +35,7 @@ import numpy as np
 from scipy import sparse
 
 from twoview.data.pairs_file import rotation_deg, subsample
+from twoview.errors import UsageError
 
 __all__ = ["CAMERA_MODELS", "Camera", "ColmapModel", "Image", "camera_matrix", "covisibility",
            "qvec_to_rotmat", "read_model", "select_pairs", "world_to_camera"]
@@ -113,14 +114,14 @@ def camera_matrix(camera: Camera) -> np.ndarray:
     """
     p = np.asarray(camera.params, dtype=np.float64)
     if camera.model not in _PINHOLE_LIKE:
-        raise ValueError(f"camera {camera.id}: model {camera.model} is not a pinhole model; "
+        raise UsageError(f"camera {camera.id}: model {camera.model} is not a pinhole model; "
                          "undistort the model first (colmap image_undistorter)")
     if camera.model in _SINGLE_FOCAL:
         (fx, cx, cy), fy, distortion = p[:3], p[0], p[3:]
     else:
         (fx, fy, cx, cy), distortion = p[:4], p[4:]
     if np.any(distortion != 0):
-        raise ValueError(f"camera {camera.id}: model {camera.model} has non-zero distortion "
+        raise UsageError(f"camera {camera.id}: model {camera.model} has non-zero distortion "
                          f"{distortion.tolist()}; undistort the model first "
                          "(colmap image_undistorter)")
     return np.array([[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]])
@@ -145,9 +146,9 @@ def _cameras_text(path: Path) -> dict[int, Camera]:
         if not tok:
             continue
         if len(tok) < 4 or tok[1] not in _NUM_PARAMS:
-            raise ValueError(f"{path}: bad camera line {ln[:60]!r}")
+            raise UsageError(f"{path}: bad camera line {ln[:60]!r}")
         if len(tok) - 4 != _NUM_PARAMS[tok[1]]:
-            raise ValueError(f"{path}: camera {tok[0]} ({tok[1]}) has {len(tok) - 4} "
+            raise UsageError(f"{path}: camera {tok[0]} ({tok[1]}) has {len(tok) - 4} "
                              f"parameters, the model has {_NUM_PARAMS[tok[1]]}")
         cam = Camera(int(tok[0]), tok[1], int(tok[2]), int(tok[3]),
                      np.array(tok[4:], dtype=np.float64))
@@ -165,7 +166,7 @@ def _images_text(path: Path) -> dict[int, Image]:
             i += 1
             continue
         if len(tok) < 10:
-            raise ValueError(f"{path}: bad image line {lines[i][:60]!r}")
+            raise UsageError(f"{path}: bad image line {lines[i][:60]!r}")
         # NAME may contain spaces; the next line (possibly empty) holds the 2D points
         image = Image(int(tok[0]), np.array(tok[1:5], dtype=np.float64),
                       np.array(tok[5:8], dtype=np.float64), int(tok[8]),
@@ -182,7 +183,7 @@ def _points_text(path: Path) -> dict[int, np.ndarray]:
         if not tok:
             continue
         if len(tok) < 8 or (len(tok) - 8) % 2:
-            raise ValueError(f"{path}: bad 3D point line {ln[:60]!r}")
+            raise UsageError(f"{path}: bad 3D point line {ln[:60]!r}")
         tracks[int(tok[0])] = np.array(tok[8::2], dtype=np.int64)
     return tracks
 
@@ -219,7 +220,7 @@ def _cameras_binary(r: _Reader) -> dict[int, Camera]:
     for _ in range(r.read("Q")[0]):
         cam_id, model_id, width, height = r.read("iiQQ")
         if model_id not in CAMERA_MODELS:
-            raise ValueError(f"{r.path}: camera {cam_id} has unknown model id {model_id}")
+            raise UsageError(f"{r.path}: camera {cam_id} has unknown model id {model_id}")
         name, num = CAMERA_MODELS[model_id]
         cameras[cam_id] = Camera(cam_id, name, width, height, np.array(r.read("d" * num)))
     return cameras
@@ -270,24 +271,24 @@ def read_model(path: str | Path) -> ColmapModel:
                 r = _Reader(file)
                 parts[stem] = binary(r)
                 if r.pos != len(r.data):
-                    raise ValueError(f"{file}: {len(r.data) - r.pos} bytes left after the "
+                    raise UsageError(f"{file}: {len(r.data) - r.pos} bytes left after the "
                                      "last record")
         except (struct.error, UnicodeDecodeError) as err:
-            raise ValueError(f"{file}: truncated or not a COLMAP {stem} file ({err})") from None
+            raise UsageError(f"{file}: truncated or not a COLMAP {stem} file ({err})") from None
         except ValueError as err:
             if str(err).startswith(str(file)):
                 raise
-            raise ValueError(f"{file}: malformed COLMAP {stem} file ({err})") from None
+            raise UsageError(f"{file}: malformed COLMAP {stem} file ({err})") from None
     model = ColmapModel(folder, parts["cameras"], parts["images"], parts["points3D"])
     for image in model.images.values():
         if image.camera_id not in model.cameras:
-            raise ValueError(f"{files['images']}: image {image.id} ({image.name}) uses camera "
+            raise UsageError(f"{files['images']}: image {image.id} ({image.name}) uses camera "
                              f"{image.camera_id}, which {files['cameras'].name} lacks")
     if model.tracks:
         seen = np.concatenate(list(model.tracks.values()))
         unknown = ~np.isin(seen, np.fromiter(model.images, dtype=np.int64))
         if unknown.any():
-            raise ValueError(f"{files['points3D']}: 3D points are seen by image(s) "
+            raise UsageError(f"{files['points3D']}: 3D points are seen by image(s) "
                              f"{sorted(set(seen[unknown].tolist()))[:5]}, which "
                              f"{files['images'].name} lacks")
     return model
@@ -346,9 +347,9 @@ def select_pairs(
         ValueError: a non-pinhole camera among the selected images, or no pair selected.
     """
     if int(min_covisible) < 1:
-        raise ValueError(f"min_covisible must be >= 1, got {min_covisible}")
+        raise UsageError(f"min_covisible must be >= 1, got {min_covisible}")
     if float(min_rot_deg) > float(max_rot_deg):
-        raise ValueError(f"min_rot_deg ({min_rot_deg:g}) > max_rot_deg ({max_rot_deg:g})")
+        raise UsageError(f"min_rot_deg ({min_rot_deg:g}) > max_rot_deg ({max_rot_deg:g})")
     ids = sorted(model.images, key=lambda i: model.images[i].name)
     C = covisibility(model, ids)
     keep = (C.row < C.col) & (C.data >= int(min_covisible))
@@ -361,7 +362,7 @@ def select_pairs(
     ok = (rot >= float(min_rot_deg)) & (rot <= float(max_rot_deg))
     a, b, count, T, rot = a[ok], b[ok], count[ok], T[ok], rot[ok]
     if a.size == 0:
-        raise ValueError(f"{model.path}: no image pair has >= {min_covisible} covisible "
+        raise UsageError(f"{model.path}: no image pair has >= {min_covisible} covisible "
                          f"points and a rotation in [{min_rot_deg:g}, {max_rot_deg:g}] deg")
     pick = subsample(a.size, max_pairs, seed)
     a, b, count, T, rot = a[pick], b[pick], count[pick], T[pick], rot[pick]

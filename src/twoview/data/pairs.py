@@ -27,6 +27,7 @@ import torch
 from torch.utils.data import Dataset
 
 from twoview.data.pairs_file import find_pairs_file, read_pairs_file, rotation_deg, subsample
+from twoview.errors import UsageError
 
 __all__ = ["CalibratedPairs"]
 
@@ -100,21 +101,21 @@ class CalibratedPairs(Dataset):
         if scenes is not None:
             wanted = [scenes] if isinstance(scenes, str) else [str(s) for s in scenes]
             if "scene" not in data:
-                raise ValueError(f"{self.pairs_path}: scenes={wanted} given, but the file "
+                raise UsageError(f"{self.pairs_path}: scenes={wanted} given, but the file "
                                  "has no 'scene' key")
             unknown = sorted(set(wanted) - set(self.scene.tolist()))
             if unknown:
-                raise ValueError(f"{self.pairs_path}: unknown scene(s) {unknown}; the file "
+                raise UsageError(f"{self.pairs_path}: unknown scene(s) {unknown}; the file "
                                  f"has {sorted(set(self.scene.tolist()))}")
             keep &= np.isin(self.scene, wanted)
         lo = -np.inf if min_rot_deg is None else float(min_rot_deg)
         hi = np.inf if max_rot_deg is None else float(max_rot_deg)
         if lo > hi:
-            raise ValueError(f"min_rot_deg ({lo:g}) > max_rot_deg ({hi:g})")
+            raise UsageError(f"min_rot_deg ({lo:g}) > max_rot_deg ({hi:g})")
         keep &= (self.rot_deg >= lo) & (self.rot_deg <= hi)
         rows = np.flatnonzero(keep)
         if rows.size == 0:
-            raise ValueError(f"{self.pairs_path}: no pair left of {n} after the filters "
+            raise UsageError(f"{self.pairs_path}: no pair left of {n} after the filters "
                              f"(scenes={scenes}, rotation in [{lo:g}, {hi:g}] deg)")
         self.rows = rows[subsample(rows.size, max_pairs, seed)]
         for i in self.rows:
@@ -133,11 +134,11 @@ class CalibratedPairs(Dataset):
         raw = path.read_bytes()
         gray = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
         if gray is None:
-            raise ValueError(f"{path}: not an image OpenCV can read")
+            raise UsageError(f"{path}: not an image OpenCV can read")
         K = (self.K0, self.K1)[view][row]
         h, w = gray.shape
         if not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
-            raise ValueError(f"{self.pairs_path}: pair {row}: the principal point "
+            raise UsageError(f"{self.pairs_path}: pair {row}: the principal point "
                              f"({K[0, 2]:g}, {K[1, 2]:g}) of K{view} lies outside its {w}x{h} "
                              f"image {rel}; K must be valid at the stored resolution")
         image = torch.from_numpy(gray.astype(np.float32) / 255.0)[None]

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from twoview.errors import UsageError
+
 __all__ = ["PAIRS_FILES", "REQUIRED", "RIGID_TOL", "find_pairs_file", "read_pairs_file",
            "rotation_deg", "subsample", "write_pairs_npz"]
 
@@ -66,7 +68,7 @@ def subsample(n: int, max_pairs: int | None, seed: int) -> np.ndarray:
     if max_pairs is None or int(max_pairs) >= n:
         return np.arange(n)
     if int(max_pairs) < 1:
-        raise ValueError(f"max_pairs must be >= 1 or null, got {max_pairs}")
+        raise UsageError(f"max_pairs must be >= 1 or null, got {max_pairs}")
     rng = np.random.default_rng(int(seed))
     return np.sort(rng.choice(n, size=int(max_pairs), replace=False)).astype(np.int64)
 
@@ -90,7 +92,7 @@ def find_pairs_file(root: Path, pairs_file: str | Path | None = None) -> Path:
         raise FileNotFoundError(f"{root}: no pairs file (expected one of "
                                 f"{', '.join(PAIRS_FILES)}, or set pairs_file)")
     if len(found) > 1:
-        raise ValueError(f"{root}: several pairs files ({', '.join(p.name for p in found)}); "
+        raise UsageError(f"{root}: several pairs files ({', '.join(p.name for p in found)}); "
                          "choose one with pairs_file")
     return found[0]
 
@@ -101,7 +103,7 @@ def _numbers(value: Any, path: Path, row: int, key: str) -> np.ndarray:
             value = value.replace(",", " ").split()
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{path}: pair {row}: {key} is not a list of numbers: "
+        raise UsageError(f"{path}: pair {row}: {key} is not a list of numbers: "
                          f"{str(value)[:60]!r}") from None
 
 
@@ -112,14 +114,14 @@ def _intrinsics(value: Any, path: Path, row: int, key: str) -> np.ndarray:
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     if a.size == 9 and a.ndim in (1, 2):
         return a.reshape(3, 3)
-    raise ValueError(f"{path}: pair {row}: {key} must be fx, fy, cx, cy or 3x3 (9 numbers), "
+    raise UsageError(f"{path}: pair {row}: {key} must be fx, fy, cx, cy or 3x3 (9 numbers), "
                      f"got {a.size} numbers")
 
 
 def _transform(value: Any, path: Path, row: int) -> np.ndarray:
     a = _numbers(value, path, row, "T_0to1")
     if a.size != 16 or a.ndim not in (1, 2):
-        raise ValueError(f"{path}: pair {row}: T_0to1 must be 4x4 (16 numbers), "
+        raise UsageError(f"{path}: pair {row}: T_0to1 must be 4x4 (16 numbers), "
                          f"got {a.size} numbers")
     return a.reshape(4, 4)
 
@@ -127,15 +129,15 @@ def _transform(value: Any, path: Path, row: int) -> np.ndarray:
 def _from_records(records: Sequence[Mapping[str, Any]], path: Path) -> dict[str, np.ndarray]:
     """Row dicts (JSON objects, CSV rows) -> the arrays of :func:`read_pairs_file`."""
     if not records:
-        raise ValueError(f"{path}: no pairs")
+        raise UsageError(f"{path}: no pairs")
     optional = [k for k in ("scene", "rot_deg") if k in records[0]]
     out: dict[str, list[Any]] = {k: [] for k in (*REQUIRED, *optional)}
     for i, rec in enumerate(records):
         if not isinstance(rec, Mapping):
-            raise ValueError(f"{path}: pair {i} is not an object with keys {', '.join(REQUIRED)}")
+            raise UsageError(f"{path}: pair {i} is not an object with keys {', '.join(REQUIRED)}")
         for key in (*REQUIRED, *optional):
             if key not in rec or rec[key] is None or rec[key] == "":
-                raise ValueError(f"{path}: pair {i}: missing key '{key}'")
+                raise UsageError(f"{path}: pair {i}: missing key '{key}'")
         out["im0"].append(str(rec["im0"]))
         out["im1"].append(str(rec["im1"]))
         out["K0"].append(_intrinsics(rec["K0"], path, i, "K0"))
@@ -157,14 +159,14 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
         with np.load(path, allow_pickle=False) as z:
             data = {k: np.asarray(z[k]) for k in z.files if k in (*REQUIRED, "scene", "rot_deg")}
     except ValueError as err:  # object arrays, or not an npz at all
-        raise ValueError(f"{path}: not a readable npz of plain arrays ({err})") from None
+        raise UsageError(f"{path}: not a readable npz of plain arrays ({err})") from None
     for key in REQUIRED:
         if key not in data:
-            raise ValueError(f"{path}: missing key '{key}' (needs {', '.join(REQUIRED)})")
+            raise UsageError(f"{path}: missing key '{key}' (needs {', '.join(REQUIRED)})")
     for key in ("im0", "im1", "scene"):
         if key in data:
             if data[key].dtype.kind not in "US":
-                raise ValueError(f"{path}: '{key}' must be an array of str, got "
+                raise UsageError(f"{path}: '{key}' must be an array of str, got "
                                  f"{data[key].dtype}")
             data[key] = data[key].astype(np.str_)
     return data
@@ -174,9 +176,9 @@ def _read_json(path: Path) -> dict[str, np.ndarray]:
     try:
         records = json.loads(path.read_text())
     except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
+        raise UsageError(f"{path}: not valid JSON ({err})") from None
     if not isinstance(records, list):
-        raise ValueError(f"{path}: expected a list of pair objects, got {type(records).__name__}")
+        raise UsageError(f"{path}: expected a list of pair objects, got {type(records).__name__}")
     return _from_records(records, path)
 
 
@@ -185,7 +187,7 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
         reader = csv.DictReader(fh, skipinitialspace=True)
         missing = [k for k in REQUIRED if k not in (reader.fieldnames or [])]
         if reader.fieldnames and missing:
-            raise ValueError(f"{path}: the header lacks column(s) {', '.join(missing)} "
+            raise UsageError(f"{path}: the header lacks column(s) {', '.join(missing)} "
                              f"(needs {', '.join(REQUIRED)})")
         records = [row for row in reader if any((v or "").strip() for v in row.values())]
     return _from_records(records, path)
@@ -208,7 +210,7 @@ def read_pairs_file(path: str | Path) -> dict[str, np.ndarray]:
         raise FileNotFoundError(f"pairs file not found: {path}")
     readers = {".npz": _read_npz, ".json": _read_json, ".csv": _read_csv}
     if path.suffix.lower() not in readers:
-        raise ValueError(f"{path}: unknown pairs file type (use .npz, .json or .csv)")
+        raise UsageError(f"{path}: unknown pairs file type (use .npz, .json or .csv)")
     data = readers[path.suffix.lower()](path)
     _validate(data, path)
     return data
@@ -217,23 +219,23 @@ def read_pairs_file(path: str | Path) -> dict[str, np.ndarray]:
 def _validate(data: dict[str, np.ndarray], path: Path) -> None:
     n = len(data["im0"])
     if n == 0:
-        raise ValueError(f"{path}: no pairs")
+        raise UsageError(f"{path}: no pairs")
     for key, value in data.items():
         if len(value) != n:
-            raise ValueError(f"{path}: '{key}' has {len(value)} rows, 'im0' has {n}")
+            raise UsageError(f"{path}: '{key}' has {len(value)} rows, 'im0' has {n}")
     for key, shape in (("K0", (3, 3)), ("K1", (3, 3)), ("T_0to1", (4, 4))):
         if data[key].shape != (n, *shape):
-            raise ValueError(f"{path}: '{key}' must be (N, {shape[0]}, {shape[1]}), got "
+            raise UsageError(f"{path}: '{key}' must be (N, {shape[0]}, {shape[1]}), got "
                              f"{data[key].shape}")
         data[key] = data[key].astype(np.float64)
     if "rot_deg" in data:
         data["rot_deg"] = data["rot_deg"].astype(np.float64).reshape(n)
         if not np.isfinite(data["rot_deg"]).all():
-            raise ValueError(f"{path}: 'rot_deg' is not finite")
+            raise UsageError(f"{path}: 'rot_deg' is not finite")
 
     def fail(rows: np.ndarray, what: str) -> None:
         i = int(np.flatnonzero(rows)[0])
-        raise ValueError(f"{path}: pair {i} ({data['im0'][i]}, {data['im1'][i]}): {what}")
+        raise UsageError(f"{path}: pair {i} ({data['im0'][i]}, {data['im1'][i]}): {what}")
 
     for key in ("im0", "im1"):
         names = data[key]
@@ -281,7 +283,7 @@ def write_pairs_npz(path: str | Path, pairs: Mapping[str, Any]) -> Path:
             arrays[key] = arrays[key].astype(np.str_)
     missing = [k for k in REQUIRED if k not in arrays]
     if missing:
-        raise ValueError(f"{path}: missing key(s) {', '.join(missing)}")
+        raise UsageError(f"{path}: missing key(s) {', '.join(missing)}")
     _validate(arrays, path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, **arrays)

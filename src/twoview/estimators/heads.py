@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.estimators.base import Estimator, EstimatorResult
 from twoview.geometry import (
     essential_from_fundamental,
@@ -84,7 +85,7 @@ class HeadEstimator(Estimator):
 
     def __init__(self, head: nn.Module, inlier_threshold: float = 0.5) -> None:
         if not 0 <= float(inlier_threshold) < 1:
-            raise ValueError(f"{self.name}: inlier_threshold must lie in [0, 1); "
+            raise UsageError(f"{self.name}: inlier_threshold must lie in [0, 1); "
                              f"got {inlier_threshold}")
         self.head = head
         self.inlier_threshold = float(inlier_threshold)
@@ -163,7 +164,7 @@ class HeadEstimator(Estimator):
     def _estimate(self, x0: np.ndarray, x1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
                   tau: np.ndarray | None) -> EstimatorResult:
         if tau is None:
-            raise ValueError(f"{self.name}: the head needs tau (N, 4) side features")
+            raise UsageError(f"{self.name}: the head needs tau (N, 4) side features")
         return self._run(
             torch.from_numpy(x0)[None], torch.from_numpy(x1)[None], torch.from_numpy(tau)[None],
             torch.ones(1, x0.shape[0], dtype=torch.bool), torch.from_numpy(K0)[None],
@@ -223,7 +224,7 @@ class ForwardHeadEstimator(HeadEstimator):
                  polish_iterations: int = 0, polish_kernel_px: float | None = 1.0) -> None:
         super().__init__(head, inlier_threshold)
         if int(polish_iterations) < 0:
-            raise ValueError(f"{self.name}: polish_iterations must be >= 0; "
+            raise UsageError(f"{self.name}: polish_iterations must be >= 0; "
                              f"got {polish_iterations}")
         self.polish_iterations = int(polish_iterations)
         self.polish_kernel_px = polish_kernel_px

@@ -28,6 +28,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.estimators.base import register
 from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.estimators.heads import HeadEstimator, pose_of_estimate
@@ -76,36 +77,36 @@ class LearnedEstimator(HeadEstimator):
         polish_iterations: int = 10, polish_kernel_px: float | None = 1.0,
     ) -> None:
         if (ckpt is None) == (head is None):
-            raise ValueError("learned: pass exactly one of head=module or ckpt=PATH")
+            raise UsageError("learned: pass exactly one of head=module or ckpt=PATH")
         if ckpt is not None:
             if not Path(ckpt).is_file():
                 raise FileNotFoundError(f"learned estimator: checkpoint not found: {ckpt}")
             head, _ = head_from_checkpoint(ckpt, device=device)
         if not isinstance(head, GeometryHead):
-            raise ValueError(f"learned: needs a GeometryHead, got {type(head).__name__} "
+            raise UsageError(f"learned: needs a GeometryHead, got {type(head).__name__} "
                              "(DFE and ∇-RANSAC heads have estimators of their own)")
         super().__init__(head, inlier_threshold)
         self.checkpoint = None if ckpt is None else str(ckpt)
         steps = list(schedule)
         bad = [s for s in steps if s not in STEPS]
         if isinstance(schedule, str) or bad:
-            raise ValueError(f"learned: schedule must be a list of {' / '.join(STEPS)}; "
+            raise UsageError(f"learned: schedule must be a list of {' / '.join(STEPS)}; "
                              f"got {schedule!r}")
         if int(polish_iterations) < 1:
-            raise ValueError(f"learned: polish_iterations must be >= 1; got {polish_iterations}")
+            raise UsageError(f"learned: polish_iterations must be >= 1; got {polish_iterations}")
         if not (polish_kernel_px is None or polish_kernel_px > 0):
-            raise ValueError(f"learned: polish_kernel_px must be > 0 or None; "
+            raise UsageError(f"learned: polish_kernel_px must be > 0 or None; "
                              f"got {polish_kernel_px}")
         if isinstance(start, str):
             if start != "head" and start not in STARTS:
-                raise ValueError(f"learned: start must be 'head' or one of "
+                raise UsageError(f"learned: start must be 'head' or one of "
                                  f"{', '.join(sorted(STARTS))}; got {start!r}")
             self.start = start
             self.start_module = head.start if start == "head" else build_start(start)
         elif isinstance(start, nn.Module):
             self.start, self.start_module = type(start).__name__, start
         else:
-            raise ValueError(f"learned: start must be a name or a module; got {start!r}")
+            raise UsageError(f"learned: start must be a name or a module; got {start!r}")
         self.schedule = steps
         self.polish_iterations = int(polish_iterations)
         self.polish_kernel_px = None if polish_kernel_px is None else float(polish_kernel_px)

@@ -12,6 +12,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
 from twoview.data import collate_pairs
+from twoview.errors import UsageError
 from twoview.estimators import Estimator, build
 from twoview.estimators.heads import pose_of_estimate
 from twoview.evaluation import pair_errors
@@ -33,7 +34,7 @@ def optimizer_with_warmup(
 ) -> dict[str, Any]:
     """Adam / AdamW with a linear warm-up over ``warmup_steps`` optimizer steps (0: none)."""
     if name not in OPTIMIZERS:
-        raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {name!r}")
+        raise UsageError(f"optimizer must be one of {OPTIMIZERS}, got {name!r}")
     cls = torch.optim.Adam if name == "adam" else torch.optim.AdamW
     optimizer = cls(params, lr=lr, weight_decay=weight_decay)
     warmup = max(int(warmup_steps), 0)
@@ -100,7 +101,7 @@ class PoseAUCLogging(L.LightningModule):
             knobs = dict(self.hparams.get("estimator") or {})
             name = knobs.pop("name", None) or DEPLOYED_ESTIMATOR.get(type(self.head).__name__)
             if name is None:
-                raise ValueError(f"no deployed estimator known for a {type(self.head).__name__}"
+                raise UsageError(f"no deployed estimator known for a {type(self.head).__name__}"
                                  "; set the module's estimator.name")
             self._deployed = build(name, head=self.head, **knobs)
         return self._deployed

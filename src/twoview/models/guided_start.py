@@ -28,6 +28,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import sampson_distance, weighted_eight_point
 from twoview.geometry.hypotheses import minimal_sample_fundamentals, msac_cost
 from twoview.models.frame import HeadFrame, StartFit
@@ -74,12 +75,12 @@ class GuidedStart(nn.Module):
     ) -> None:
         super().__init__()
         if num_hypotheses < 1 or (eval_num_hypotheses is not None and eval_num_hypotheses < 1):
-            raise ValueError(f"num_hypotheses, eval_num_hypotheses: must be >= 1, got "
+            raise UsageError(f"num_hypotheses, eval_num_hypotheses: must be >= 1, got "
                              f"{num_hypotheses}, {eval_num_hypotheses}")
         if not threshold_px > 0:
-            raise ValueError(f"threshold_px: must be > 0, got {threshold_px}")
+            raise UsageError(f"threshold_px: must be > 0, got {threshold_px}")
         if score_points < _SAMPLE or refine_steps < 0:
-            raise ValueError(f"score_points >= {_SAMPLE} and refine_steps >= 0 required, got "
+            raise UsageError(f"score_points >= {_SAMPLE} and refine_steps >= 0 required, got "
                              f"{score_points}, {refine_steps}")
         self.num_hypotheses = int(num_hypotheses)
         self.eval_num_hypotheses = (None if eval_num_hypotheses is None

@@ -19,6 +19,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import (
     normalize_points,
     project_rank2,
@@ -173,17 +174,17 @@ class GeometryHead(nn.Module):
     ) -> None:
         super().__init__()
         if getattr(g_init, "in_channels", INIT_CHANNELS) != INIT_CHANNELS:
-            raise ValueError(
+            raise UsageError(
                 f"g_init: expected in_channels={INIT_CHANNELS}, got {g_init.in_channels}"
             )
         if getattr(g_ref, "in_channels", REF_CHANNELS) != REF_CHANNELS:
-            raise ValueError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
+            raise UsageError(f"g_ref: expected in_channels={REF_CHANNELS}, got {g_ref.in_channels}")
         if iterations < 0:
-            raise ValueError(f"iterations: must be >= 0, got {iterations}")
+            raise UsageError(f"iterations: must be >= 0, got {iterations}")
         if mode not in ("fundamental", "essential"):
-            raise ValueError(f"mode: must be 'fundamental' or 'essential', got {mode!r}")
+            raise UsageError(f"mode: must be 'fundamental' or 'essential', got {mode!r}")
         if not residual_clamp > 0:
-            raise ValueError(f"residual_clamp: must be > 0, got {residual_clamp}")
+            raise UsageError(f"residual_clamp: must be > 0, got {residual_clamp}")
         self.g_init = g_init
         self.g_ref = g_ref
         self.solver = solver

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import fundamental_from_essential, skew, weighted_eight_point
 from twoview.geometry.poselib_bridge import relative_pose
 from twoview.models.frame import HeadFrame, StartFit
@@ -53,15 +54,15 @@ class PoseLibStart(nn.Module):
     ) -> None:
         super().__init__()
         if not threshold_px > 0:
-            raise ValueError(f"threshold_px: must be > 0, got {threshold_px}")
+            raise UsageError(f"threshold_px: must be > 0, got {threshold_px}")
         if not 0 <= int(min_iterations) <= int(max_iterations) or int(max_iterations) < 1:
-            raise ValueError("need 0 <= min_iterations <= max_iterations and max_iterations "
+            raise UsageError("need 0 <= min_iterations <= max_iterations and max_iterations "
                              f">= 1, got {min_iterations}, {max_iterations}")
         if not 0 <= min_weight < 1 or int(refine_iterations) < 0 or int(seed) < 0:
-            raise ValueError("min_weight must lie in [0, 1), refine_iterations and seed >= 0; "
+            raise UsageError("min_weight must lie in [0, 1), refine_iterations and seed >= 0; "
                              f"got {min_weight}, {refine_iterations}, {seed}")
         if int(min_candidates) < _MIN_INLIERS:
-            raise ValueError(f"min_candidates must be >= {_MIN_INLIERS}, got {min_candidates}")
+            raise UsageError(f"min_candidates must be >= {_MIN_INLIERS}, got {min_candidates}")
         self.threshold_px = float(threshold_px)
         self.max_iterations = int(max_iterations)
         self.min_iterations = int(min_iterations)
@@ -92,7 +93,7 @@ class PoseLibStart(nn.Module):
             placeholders) and no inliers.
         """
         if frame.K0 is None or frame.K1 is None:
-            raise ValueError("PoseLibStart: K0 and K1 are required (a calibrated search)")
+            raise UsageError("PoseLibStart: K0 and K1 are required (a calibrated search)")
         f64 = torch.float64
         b, n = gamma0.shape
         g = gamma0.detach().to(f64).cpu().numpy()

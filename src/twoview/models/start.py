@@ -19,6 +19,7 @@ from typing import Any
 
 from torch import Tensor, nn
 
+from twoview.errors import UsageError
 from twoview.geometry import weighted_eight_point
 from twoview.models.frame import HeadFrame, StartFit
 from twoview.models.guided_start import GuidedStart
@@ -48,5 +49,5 @@ def build_start(name: str, **overrides: Any) -> nn.Module:
         ValueError: an unknown name (the message lists the valid ones).
     """
     if name not in STARTS:
-        raise ValueError(f"unknown start {name!r}; valid: {', '.join(sorted(STARTS))}")
+        raise UsageError(f"unknown start {name!r}; valid: {', '.join(sorted(STARTS))}")
     return STARTS[name](**overrides)
