@@ -274,10 +274,15 @@ def test_evaluation_batches_by_default(monkeypatch: pytest.MonkeyPatch, tmp_path
         seen.append(kw["batch_size"])
         raise StopIteration
 
+    def fake_interleaved(rows: Any, dataset: Any, *, chunk: int, **kw: Any) -> Any:
+        seen.extend([chunk, *(batch for _, _, batch in rows)])
+        raise StopIteration
+
     monkeypatch.setattr(runner, "evaluate", fake_evaluate)
+    monkeypatch.setattr(runner, "evaluate_interleaved", fake_interleaved)
     with pytest.raises(StopIteration):
         runner.compare(["synthetic_easy"], ["magsac_px"], {}, 2, tmp_path, batch_size=7)
     cfg = _compose("eval", ["batch_size=5", "benchmark.max_pairs=2", "estimator=magsac_px"])
     with pytest.raises(StopIteration):
         runner.evaluate_benchmark(cfg)
-    assert seen == [7, 5]
+    assert seen == [7, 7, 5]
