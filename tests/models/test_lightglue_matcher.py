@@ -114,3 +114,22 @@ def test_motorcycle_aliked_magsac_px() -> None:
         torch.as_tensor(res.R, dtype=f64)[None], torch.as_tensor(res.t, dtype=f64)[None],
         torch.eye(3, dtype=f64)[None], torch.tensor([[-1.0, 0.0, 0.0]], dtype=f64))
     assert float(err_R[0]) <= 0.5 and float(err_t[0]) <= 0.5
+
+
+def test_an_image_seen_again_is_not_detected_again(small_pair, monkeypatch) -> None:
+    im0, im1 = small_pair
+    matcher = LightGlueMatcher("aliked", max_keypoints=256)
+    fresh = matcher(im0, im1)
+    calls = []
+    run = matcher._run_detector
+    monkeypatch.setattr(matcher, "_run_detector", lambda *a: calls.append(1) or run(*a))
+    again = matcher(im0, im1)
+    assert not calls  # both images come from the detection cache
+    for a, b in ((fresh.kpts0, again.kpts0), (fresh.kpts1, again.kpts1), (fresh.tau, again.tau)):
+        assert torch.equal(a, b)
+    matcher(im0, np.ascontiguousarray(im1[:, ::-1]))  # another image is detected
+    assert len(calls) == 1
+    mask = np.ones_like(im0, dtype=bool)
+    mask[:, :60] = False
+    masked = matcher(im0, im1, mask0=mask)  # the mask is part of the key
+    assert len(calls) == 2 and bool((masked.kpts0[:, 0] >= 59).all())

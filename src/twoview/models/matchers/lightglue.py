@@ -25,7 +25,9 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
 import re
+from collections import OrderedDict
 from typing import Any
 
 import kornia.feature as KF
@@ -48,6 +50,11 @@ DERIVED_KEYS = frozenset({"confidence_thresholds"})
 """LightGlue buffers absent from the files: the constructor computes them."""
 
 _OLD_LAYER = re.compile(r"^(self_attn|cross_attn)\.(\d+)\.")
+
+DETECTION_CACHE_SIZE = 256
+"""Images whose detections a matcher keeps: a benchmark that pairs one image with many others
+(KITTI's (i, i + gap) pairs) detects each image once, since detection costs far more than
+LightGlue itself on a CPU. At 2048 keypoints an entry is about 1 MB."""
 
 
 def tau_schema(features: str) -> tuple[str, str, str, str]:
@@ -170,6 +177,7 @@ class LightGlueMatcher(Matcher, nn.Module):
         self.detector = _build_detector(features, self.max_keypoints, self.detection_threshold)
         self.lightglue = _build_lightglue(features, self.filter_threshold,
                                           self.depth_confidence, self.width_confidence)
+        self._detections: OrderedDict[str, tuple[Tensor, Tensor, Tensor]] = OrderedDict()
         self.eval()
 
     def __call__(self, image0: Any, image1: Any, mask0: Any = None, mask1: Any = None
@@ -184,7 +192,28 @@ class LightGlueMatcher(Matcher, nn.Module):
                            _as_mask_batch(mask1, im1, "mask1"))
 
     def _detect(self, image: Tensor, mask: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
-        """(K, 2) pixels, (K,) scores, (K, D) unit descriptors of one (1, C, H, W) image."""
+        """(K, 2) pixels, (K,) scores, (K, D) unit descriptors of one (1, C, H, W) image.
+
+        Detections are kept for the last :data:`DETECTION_CACHE_SIZE` images, keyed by the
+        image's and the mask's bytes, so an image matched again is not detected again.
+        """
+        digest = hashlib.sha1()
+        for t in (image, mask):
+            if t is not None:
+                digest.update(f"{t.dtype}{tuple(t.shape)}{t.device}".encode())
+                digest.update(t.detach().contiguous().cpu().numpy().tobytes())
+        key = digest.hexdigest()
+        if key in self._detections:
+            self._detections.move_to_end(key)
+            return self._detections[key]
+        found = self._run_detector(image, mask)
+        self._detections[key] = found
+        if len(self._detections) > DETECTION_CACHE_SIZE:
+            self._detections.popitem(last=False)
+        return found
+
+    def _run_detector(self, image: Tensor, mask: Tensor | None
+                      ) -> tuple[Tensor, Tensor, Tensor]:
         h, w = image.shape[-2:]
         scale = 1.0
         if self.image_size is not None and max(h, w) != self.image_size:
