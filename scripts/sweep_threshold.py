@@ -227,6 +227,22 @@ def sweep_grid(estimator: str, grid: dict[str, list[Any]], pairs: list[dict], be
     return rows, results
 
 
+def mean_over_checkpoints(per_ckpt: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One row per combination: each metric's mean over the checkpoints' rows (the same
+    combinations, in the same order), and ``auc@5_by_checkpoint``, its AUC@5 per checkpoint.
+    One checkpoint: its rows unchanged."""
+    if len(per_ckpt) == 1:
+        return per_ckpt[0]
+    rows = []
+    for same in zip(*per_ckpt, strict=True):
+        row: dict[str, Any] = {"settings": same[0]["settings"]}
+        for key in ("auc@5", "auc@10", "auc@20", "median_error", "failures", "ms_per_pair"):
+            row[key] = float(np.mean([r[key] for r in same]))
+        row["auc@5_by_checkpoint"] = [r["auc@5"] for r in same]
+        rows.append(row)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--estimator", required=True, choices=estimator_configs(),
@@ -248,7 +264,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="take the generation settings of this split ('' for none)")
     ap.add_argument("--num-pairs", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--ckpt", default=None, help="checkpoint for a learned estimator's config")
+    ap.add_argument("--ckpt", action="append", default=None,
+                    help="checkpoint for a learned estimator's config; with --grid it may be "
+                         "repeated (e.g. one per training seed): each combination is scored "
+                         "by its mean AUC over the checkpoints")
     ap.add_argument("--bootstrap", type=int, default=1000,
                     help="bootstrap resamples of the pairs (0: none)")
     ap.add_argument("--out", type=Path, default=None, help="write the table as JSON here")
@@ -272,12 +291,22 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pairs = validation_pairs(args.split, args.preset or None, args.num_pairs, args.seed)
         label = f"{resolve_split(args.split)}" + (f"[{args.preset}]" if args.preset else "")
+        ckpts = args.ckpt or [None]
         if grid is not None:
-            rows, results = sweep_grid(args.estimator, grid, pairs, label, args.ckpt,
-                                       args.batch_size, args.progress)
+            per_ckpt = [sweep_grid(args.estimator, grid, pairs, label, ckpt, args.batch_size,
+                                   args.progress) for ckpt in ckpts]
+            rows = mean_over_checkpoints([rows for rows, _ in per_ckpt])
+            for row in rows if len(ckpts) > 1 else []:
+                each = ", ".join(f"{a:.2f}" for a in row["auc@5_by_checkpoint"])
+                print(f"mean of {len(ckpts)} checkpoints, {row['settings']}: AUC@5 "
+                      f"{row['auc@5']:.2f} ({each}), {row['ms_per_pair']:.1f} ms/pair",
+                      flush=True)
+            results = [res for _, seed_results in per_ckpt for res in seed_results]
+        elif len(ckpts) > 1:
+            ap.error("several --ckpt need --grid")
         else:
             rows, results = sweep(args.estimator, args.param, values, pairs, label,
-                                  args.progress, args.ckpt, args.bootstrap, args.batch_size)
+                                  args.progress, ckpts[0], args.bootstrap, args.batch_size)
     except ValueError as err:
         ap.error(str(err))
     record: dict[str, Any] = {"estimator": args.estimator, "split": args.split,
@@ -295,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
         print(format_table(results))
         print(f"chosen {args.estimator} {chosen} ({rule}; {label}, {len(pairs)} pairs, "
               f"seed {args.seed})")
-        record.update(grid=grid, reference=reference, tolerance=args.tolerance)
+        record.update(grid=grid, reference=reference, tolerance=args.tolerance,
+                      checkpoints=len(ckpts))
     else:
         chosen = choose(rows)
         rule = RULE

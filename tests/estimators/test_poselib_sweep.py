@@ -108,3 +108,29 @@ def test_grid_settings_and_the_fastest_choice_at_the_reference_accuracy() -> Non
     assert mod.choose_fastest(rows, tolerance=2.0)["settings"] == {"h": 128}
     with pytest.raises(ValueError, match="reference"):
         mod.choose_fastest(rows, {"h": 7})
+
+
+def test_several_checkpoints_score_each_combination_by_its_mean() -> None:
+    mod = _module()
+
+    def rows(a5: float, b5: float) -> list[dict]:
+        return [{"settings": {"s": s}, "auc@5": v, "auc@10": v + 1, "auc@20": v + 2,
+                 "median_error": 0.3, "failures": f, "ms_per_pair": 10.0 * (i + 1)}
+                for i, (s, v, f) in enumerate((("a", a5, 0), ("b", b5, 2)))]
+
+    merged = mod.mean_over_checkpoints([rows(80.0, 79.0), rows(84.0, 86.0)])
+    assert [r["settings"] for r in merged] == [{"s": "a"}, {"s": "b"}]
+    assert merged[0]["auc@5"] == pytest.approx(82.0) and merged[1]["auc@5"] == pytest.approx(82.5)
+    assert merged[1]["auc@5_by_checkpoint"] == [79.0, 86.0] and merged[1]["failures"] == 2
+    # the first checkpoint alone would pick "a"; the mean picks "b"
+    assert mod.choose_fastest(merged)["settings"] == {"s": "b"}
+    assert mod.mean_over_checkpoints([rows(1.0, 2.0)]) == rows(1.0, 2.0)
+    with pytest.raises(ValueError):  # checkpoints swept over different combinations
+        mod.mean_over_checkpoints([rows(1.0, 2.0), rows(1.0, 2.0)[:1]])
+
+
+def test_several_checkpoints_need_a_grid(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        _module().main(["--estimator", "poselib", "--values", "1,2", "--num-pairs", "2",
+                        "--ckpt", "a.ckpt", "--ckpt", "b.ckpt"])
+    assert "several --ckpt need --grid" in capsys.readouterr().err
