@@ -10,12 +10,18 @@ weighting could add on top of it. The synthetic benchmarks also label as outlier
 matches that lie on their epipolar line (harmless to the pose), so there the oracle loses
 information and bounds nothing. Prints both tables and the gain per row; writes JSON.
 
-The pairs are the first ``--num-pairs`` of a synthetic benchmark (``--benchmark``), or of a
-match cache (``--cache DIR``, e.g. ``<data.match_cache_dir>/test`` for ``rendered_lg``).
-Rows are built from their conf/estimator configs; ``learned`` needs ``--ckpt``.
+The pairs are the first ``--num-pairs`` of a synthetic benchmark (``--benchmark``), of a
+match cache (``--cache DIR``, e.g. ``<data.match_cache_dir>/test`` for ``rendered_lg``), or
+of an image benchmark of eval.py (``--eval "benchmark=pairs data.root=DIR matcher=sift"``,
+the same matches and match cache as eval.py). Pairs without labels (real photographs with
+only a GT pose) count a match as a true inlier when its Sampson distance to the GT epipolar
+geometry is under ``--epipolar-px``. Rows are built from their conf/estimator configs;
+``learned`` needs ``--ckpt``.
 
 Usage:
     python benchmarks/inlier_oracle.py --cache DIR/test --estimators poselib,learned --ckpt CKPT
+    python benchmarks/inlier_oracle.py --eval "benchmark=pairs data.root=DIR matcher=sift" \
+        --epipolar-px 2 --estimators poselib
     python benchmarks/inlier_oracle.py --quick   # 8 synthetic pairs, classic rows: a smoke run
 """
 
@@ -27,21 +33,31 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 from ihls import resolve_device, write_json
 
 from twoview.data import MatchCacheDataset, SyntheticTwoView
 from twoview.evaluation import BenchmarkResult, evaluate, format_table
-from twoview.runner import build_estimator, estimator_config
+from twoview.metrics import gt_sampson_px
+from twoview.runner import build_estimator, config_dir, estimator_config
 
 
-def inliers_only(pair: dict[str, Any]) -> dict[str, Any]:
-    """The pair with its mask cut to the ground-truth inliers.
+def inliers_only(pair: dict[str, Any], epipolar_px: float | None = None) -> dict[str, Any]:
+    """The pair with its mask cut to the ground-truth inliers: its ``is_inlier`` labels,
+    or with ``epipolar_px`` the matches within that Sampson distance (px) of the GT pose.
 
     Raises:
-        ValueError: when the pair has no ``is_inlier`` labels.
+        ValueError: when the pair has no ``is_inlier`` labels and no ``epipolar_px`` is given.
     """
+    if epipolar_px is not None:
+        one = {k: torch.as_tensor(pair[k])[None] for k in ("K0", "K1", "T_0to1")}
+        dist = gt_sampson_px(torch.as_tensor(pair["x0"])[None],
+                             torch.as_tensor(pair["x1"])[None], one)[0]
+        return {**pair, "mask": pair["mask"].bool() & (dist < epipolar_px)}
     if "is_inlier" not in pair:
-        raise ValueError(f"pair {pair.get('pair_id', '?')}: no is_inlier labels, no oracle")
+        raise ValueError(f"pair {pair.get('pair_id', '?')}: no is_inlier labels, no oracle "
+                         "(give --epipolar-px to label by the GT pose)")
     return {**pair, "mask": pair["mask"].bool() & pair["is_inlier"].bool()}
 
 
@@ -50,6 +66,11 @@ def load_pairs(args: argparse.Namespace) -> tuple[str, list[dict[str, Any]]]:
     if args.cache is not None:
         dataset: Any = MatchCacheDataset(args.cache)
         name = f"{args.cache.parent.name}/{args.cache.name}"
+    elif args.eval is not None:
+        with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+            cfg = compose("eval", overrides=args.eval.split())
+        dataset = instantiate(cfg.benchmark.dataset)
+        name = f"{cfg.benchmark.name} ({args.eval})"
     else:
         dataset = SyntheticTwoView(args.benchmark, seed=0)
         name = args.benchmark
@@ -61,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--benchmark", default="synthetic_hard", help="a synthetic benchmark")
     ap.add_argument("--cache", type=Path, default=None,
                     help="a match cache split directory instead (e.g. DIR/test)")
+    ap.add_argument("--eval", default=None,
+                    help="an image benchmark instead, as eval.py overrides (quoted)")
+    ap.add_argument("--epipolar-px", type=float, default=None,
+                    help="label true inliers by their Sampson distance (px) to the GT pose")
     ap.add_argument("--num-pairs", type=int, default=500)
     ap.add_argument("--estimators", default="magsac_px,poselib",
                     help="comma-separated conf/estimator configs")
@@ -77,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     benchmark, pairs = load_pairs(args)
     try:
-        oracle = [inliers_only(p) for p in pairs]
+        oracle = [inliers_only(p, args.epipolar_px) for p in pairs]
     except ValueError as err:
         ap.error(str(err))
 
@@ -99,7 +124,14 @@ def main(argv: list[str] | None = None) -> int:
              for r, o in zip(results["all matches"], results["true inliers only"], strict=True)}
     for name, gain in gains.items():
         print(f"AUC@5 gain with the true inliers only, {name}: {gain:+.2f}")
+    inlier_share = [float(o["mask"].sum()) / max(float(p["mask"].sum()), 1.0)
+                    for p, o in zip(pairs, oracle, strict=True)]
+    print(f"median share of true inliers: {100 * float(torch.tensor(inlier_share).median()):.1f}%"
+          + (f" (Sampson distance to the GT pose < {args.epipolar_px:g} px)"
+             if args.epipolar_px is not None else ""))
     record = {"benchmark": benchmark, "num_pairs": len(pairs), "ckpt": args.ckpt,
+              "epipolar_px": args.epipolar_px,
+              "median_inlier_share": float(torch.tensor(inlier_share).median()),
               "command": " ".join(["python", "benchmarks/inlier_oracle.py",
                                    *(sys.argv[1:] if argv is None else argv)]),
               "rows": {label: [{**r.to_json_dict(), "per_pair": None} for r in rows]

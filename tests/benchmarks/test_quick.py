@@ -26,7 +26,8 @@ def _quick(script: str, out: Path) -> subprocess.CompletedProcess:
 
 
 def test_every_benchmark_script_has_a_smoke_test():
-    assert SCRIPTS == ["estimators.py", "ihls.py", "inlier_oracle.py", "train_step.py"], \
+    assert SCRIPTS == ["estimators.py", "grad_agreement.py", "ihls.py", "inlier_oracle.py",
+                       "train_step.py"], \
         f"add a --quick test for {SCRIPTS}"
 
 
@@ -50,6 +51,22 @@ def test_estimators_benchmark_quick(tmp_path):
     assert all(row["n_pairs"] == 8 and row["ms_per_pair"] > 0 for row in report["rows"])
     assert set(report["ratios"]) == {f"{row} / {ref}" for ref in ("magsac_px", "poselib")
                                      for row in ("learned (batched)", fast_row)}
+
+
+def test_grad_agreement_benchmark_quick(tmp_path):
+    """Both solver settings; solved to convergence, unrolling gives the implicit gradient."""
+    out = tmp_path / "grad_agreement.json"
+    proc = _quick("grad_agreement.py", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "## Gradient agreement with default (implicit)" in proc.stdout
+    report = json.loads(out.read_text())
+    assert report["kind"] == "twoview.grad_agreement" and report["reference"] == "default"
+    rows = {(r["variant"], r["settings"]): r for r in report["variants"]}
+    assert set(rows) == {(v, s) for v in ("default", "backward_unrolled",
+                                          "backward_unrolled_truncated")
+                         for s in ("job", "converged")}
+    assert rows["default", "job"]["cosine"] == pytest.approx(1.0)
+    assert rows["backward_unrolled", "converged"]["rel_error"] < 1e-3
 
 
 def test_ihls_benchmark_quick(tmp_path):
@@ -121,3 +138,47 @@ def test_inlier_oracle_needs_labels_and_a_checkpoint(monkeypatch):
         mod.inliers_only({"mask": pair["mask"], "pair_id": "p"})
     with pytest.raises(SystemExit):
         mod.main(["--estimators", "learned"])
+
+
+def _oracle_module(monkeypatch):
+    import importlib.util
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location("oracle",
+                                                  ROOT / "benchmarks" / "inlier_oracle.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_inlier_oracle_labels_unlabelled_pairs_by_the_gt_pose(monkeypatch):
+    from twoview.data import SyntheticTwoView
+
+    mod = _oracle_module(monkeypatch)
+    item = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=1)[0]
+    x1 = item["x1_gt"].clone()
+    x1[:5, 1] += 30.0  # 5 matches far off their epipolar lines (the rest exact)
+    pair = {"x0": item["x0_gt"], "x1": x1, "mask": torch.ones(len(x1), dtype=torch.bool),
+            "K0": item["K0"], "K1": item["K1"], "T_0to1": item["T_0to1"]}
+    kept = mod.inliers_only(pair, epipolar_px=2.0)["mask"]
+    assert kept[5:].all() and not kept[:5].any()
+    assert pair["mask"].all()  # the input pair is left as it was
+
+
+REAL = ROOT.parent / "shared" / "data" / "real_pairs" / "strecha_dev"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not REAL.is_dir(), reason=f"real pairs not found at {REAL}")
+def test_inlier_oracle_on_an_image_benchmark_of_eval(tmp_path):
+    out = tmp_path / "oracle.json"
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/inlier_oracle.py", "--eval",
+         f"benchmark=pairs data.root={REAL} matcher=sift data.match_cache=null",
+         "--epipolar-px", "2", "--num-pairs", "2", "--estimators", "poselib", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(out.read_text())
+    assert report["epipolar_px"] == 2.0 and 0.3 < report["median_inlier_share"] < 1.0
+    assert [r["n_pairs"] for r in report["rows"]["true inliers only"]] == [2]

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import kornia.geometry.epipolar as KE
 import pytest
 import torch
 
 from twoview.data import SyntheticTwoView, collate_pairs
-from twoview.metrics import epipolar_errors, match_precision
+from twoview.metrics import epipolar_errors, gt_sampson_px, match_precision
 
 
 @pytest.fixture(scope="module")
@@ -36,3 +37,18 @@ def test_match_precision_counts_only_valid_matches(batch: dict) -> None:
     assert precision.tolist() == pytest.approx([48 / 64, 1.0])
     precision, counts = match_precision(x0, x1, torch.zeros_like(mask), batch, 5e-4)
     assert precision.tolist() == [0.0, 0.0] and counts.tolist() == [0, 0]
+
+
+def test_gt_sampson_px_is_kornias_sampson_distance_to_the_gt_fundamental(batch: dict) -> None:
+    x0, x1, mask = batch["x0"], batch["x1"], batch["mask"]
+    dist = gt_sampson_px(x0, x1, batch)
+    assert dist.dtype == torch.float64 and dist.shape == x0.shape[:2]
+    T = batch["T_0to1"].double()
+    E = KE.essential_from_Rt(torch.eye(3, dtype=torch.float64).expand(len(T), 3, 3),
+                             torch.zeros(len(T), 3, 1, dtype=torch.float64),
+                             T[:, :3, :3], T[:, :3, 3:])
+    F = KE.fundamental_from_essential(E, batch["K0"].double(), batch["K1"].double())
+    ref = KE.sampson_epipolar_distance(x0.double(), x1.double(), F, squared=False, eps=0.0)
+    assert torch.allclose(dist[mask], ref[mask], rtol=1e-6, atol=1e-9)
+    # float32 GT correspondences: exact up to rounding
+    assert float(gt_sampson_px(batch["x0_gt"], batch["x1_gt"], batch).max()) < 1e-3
