@@ -5,6 +5,8 @@ eps: 1.0e-6
 max_iters: 100
 tol: 1.0e-6
 backward: implicit   # implicit | unrolled
+# unrolled only: backpropagate through K steps from the solution (null: every iteration)
+unroll_depth: null
 learn_p: false
 learn_eps: false
 warm_start: false

@@ -243,10 +243,17 @@ def with_default_checkpoint(entries: Any, checkpoints: dict[str, Any],
                             ckpt: str | None) -> dict[str, Any]:
     """``checkpoints`` with ``ckpt`` added for every plain entry (not ``NAME@LABEL``, which
     names its own) whose config is a learned-estimator config (``learned``,
-    ``learned_fast``, ...) and that has none of its own."""
+    ``learned_fast``, ...) and that has none of its own, and for every entry of such a
+    config whose row is a mapping of knobs without a ``ckpt`` (``learned@paper: {start:
+    head}``: the same checkpoint under other knobs)."""
     if ckpt:
         for entry in map(str, entries):
-            if "@" not in entry and _group_cfg("estimator", entry).get("name") == "learned":
+            if _group_cfg("estimator", entry.split("@")[0]).get("name") != "learned":
+                continue
+            row = checkpoints.get(entry)
+            if isinstance(row, Mapping) and "ckpt" not in row:
+                checkpoints[entry] = {**row, "ckpt": ckpt}
+            elif "@" not in entry:
                 checkpoints.setdefault(entry, ckpt)
     return checkpoints
 

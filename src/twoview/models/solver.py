@@ -28,6 +28,9 @@ class IHLSSolver(nn.Module):
         tol: convergence threshold on the relative KKT residual (1e-6, the default job's;
             the paper's rows set 1e-8, the default of :func:`twoview.ops.ihls_solve`).
         backward: "implicit" (implicit function theorem) or "unrolled" (BPTT ablation).
+        unroll_depth: with ``backward="unrolled"`` only: None backpropagates through every
+            iteration; K >= 1 through K reweighting steps from the detached solution
+            (truncated backpropagation, see :func:`twoview.ops.ihls_solve`).
         learn_p: make p a learned parameter (via its logit).
         learn_eps: make eps a learned parameter (via its log).
         warm_start: tells :class:`~twoview.models.GeometryHead` to start each solve from the
@@ -42,6 +45,7 @@ class IHLSSolver(nn.Module):
         max_iters: int = 100,
         tol: float = 1e-6,
         backward: str = "implicit",
+        unroll_depth: int | None = None,
         learn_p: bool = False,
         learn_eps: bool = False,
         warm_start: bool = False,
@@ -58,9 +62,17 @@ class IHLSSolver(nn.Module):
             raise UsageError(f"tol: must be >= 0, got {tol}")
         if backward not in tuple(Backward):
             raise UsageError(f"backward: must be 'implicit' or 'unrolled', got {backward!r}")
+        if unroll_depth is not None:
+            if isinstance(unroll_depth, bool) or not isinstance(unroll_depth, int) \
+                    or unroll_depth < 1:
+                raise UsageError(f"unroll_depth: must be a positive integer or null, got "
+                                 f"{unroll_depth!r}")
+            if backward != Backward.UNROLLED.value:
+                raise UsageError(f"unroll_depth: needs backward='unrolled', got {backward!r}")
         self.max_iters = int(max_iters)
         self.tol = float(tol)
         self.backward = Backward(backward).value
+        self.unroll_depth = None if unroll_depth is None else int(unroll_depth)
         self.learn_p = bool(learn_p)
         self.learn_eps = bool(learn_eps)
         self.warm_start = bool(warm_start)
@@ -112,12 +124,14 @@ class IHLSSolver(nn.Module):
         return ihls_solve(
             A, self.p, self.eps, f0,
             max_iters=self.max_iters, tol=self.tol, backward=self.backward,
+            unroll_depth=self.unroll_depth,
         )  # fmt: skip
 
     def extra_repr(self) -> str:
         return (
             f"p={float(self.p.detach()):.4g}, eps={float(self.eps.detach()):.3g}, "
             f"max_iters={self.max_iters}, "
-            f"tol={self.tol:g}, backward={self.backward!r}, learn_p={self.learn_p}, "
+            f"tol={self.tol:g}, backward={self.backward!r}, unroll_depth={self.unroll_depth}, "
+            f"learn_p={self.learn_p}, "
             f"learn_eps={self.learn_eps}, warm_start={self.warm_start}"
         )

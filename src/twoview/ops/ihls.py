@@ -42,7 +42,9 @@ class Backward(str, Enum):
     """How the gradient of the solution is computed.
 
     IMPLICIT: implicit function theorem at the solution; nothing from the iterations is
-    stored. UNROLLED: autograd through every iteration (the BPTT ablation).
+    stored. UNROLLED: autograd through every iteration (the BPTT ablation), or, with
+    ``unroll_depth=K``, through K reweighting steps taken from the detached solution
+    (truncated backpropagation; see :func:`ihls_solve`).
     """
 
     IMPLICIT = "implicit"
@@ -78,6 +80,7 @@ def ihls(
     max_iters: int = 100,
     tol: float = 1e-8,
     backward: Backward | str = Backward.IMPLICIT,
+    unroll_depth: int | None = None,
 ) -> Tensor:
     """Robust homogeneous least squares; returns only the solution. See :func:`ihls_solve`.
 
@@ -91,11 +94,13 @@ def ihls(
         tol: convergence threshold on the relative KKT residual.
         backward: :class:`Backward` (or its value): "implicit" (IFT, memory independent of
             iterations) or "unrolled" (BPTT).
+        unroll_depth: unrolled only: backpropagate through this many steps (None: all).
 
     Returns:
         f: (B, d) unit-norm solution, dtype of ``A``.
     """
-    return ihls_solve(A, p, eps, f0, max_iters=max_iters, tol=tol, backward=backward).f
+    return ihls_solve(A, p, eps, f0, max_iters=max_iters, tol=tol, backward=backward,
+                      unroll_depth=unroll_depth).f
 
 
 def ihls_solve(
@@ -107,6 +112,7 @@ def ihls_solve(
     max_iters: int = 100,
     tol: float = 1e-8,
     backward: Backward | str = Backward.IMPLICIT,
+    unroll_depth: int | None = None,
 ) -> IHLSResult:
     """Robust homogeneous least squares with per-pair diagnostics.
 
@@ -132,6 +138,15 @@ def ihls_solve(
         backward: :class:`Backward` or its value: "implicit" (implicit function theorem,
             nothing from the iterations is stored) or "unrolled" (autograd through every
             iteration, the BPTT baseline).
+        unroll_depth: with ``backward="unrolled"`` only. None: autograd records every
+            iteration. K >= 1: truncated backpropagation; the solve runs as without
+            autograd, then K more reweighting steps from its detached solution are recorded,
+            and their output is returned (without autograd, the solve's). At a fixed point
+            those steps do not move ``f`` (to within the convergence tolerance); their
+            gradient is the K-term truncation of the Neumann series of the implicit one, so
+            it tends to the implicit gradient as K grows where the iteration contracts.
+            Memory grows with K, not with the iterations of the solve. The diagnostics are
+            those of the solve.
 
     Returns:
         IHLSResult with f (B, d), iterations (B,), converged (B,), kkt_residual (B,),
@@ -139,9 +154,11 @@ def ihls_solve(
 
     Raises:
         ValueError: on wrong shapes, non-finite ``A`` (points, weights) or ``f0``, p outside
-            (0, 2], eps <= 0, or an unknown ``backward``.
+            (0, 2], eps <= 0, an unknown ``backward``, or an ``unroll_depth`` that is not a
+            positive integer or comes without ``backward="unrolled"``.
     """
     mode = _backward_mode(backward)
+    _check_unroll_depth(unroll_depth, mode)
     if isinstance(A, EpipolarRows):
         A = A.checked("ihls")
         batch, dim, dtype, device = A.x0.shape[0], 9, A.dtype, A.x0.device
@@ -159,9 +176,16 @@ def ihls_solve(
 
     if mode is Backward.UNROLLED:
         dense = A.dense() if isinstance(A, EpipolarRows) else A
-        f64, diag = _solve(DenseGram(dense.double(), eps_b.double()), p_b.double(), f0,
-                           max_iters, tol)
-        return diag._replace(f=f64.to(dtype))
+        rows = DenseGram(dense.double(), eps_b.double())
+        if unroll_depth is None:
+            f64, diag = _solve(rows, p_b.double(), f0, max_iters, tol)
+            return diag._replace(f=f64.to(dtype))
+        with torch.no_grad():
+            solved, diag = _solve(DenseGram(dense.detach().double(), eps_b.detach().double()),
+                                  p_b.detach().double(), f0, max_iters, tol)
+        if torch.is_grad_enabled() and any(t.requires_grad for t in (dense, p_b, eps_b)):
+            solved = _unroll_from(rows, p_b.double(), solved, unroll_depth)
+        return diag._replace(f=solved.to(dtype))
     with torch.no_grad():
         eps64 = eps_b.detach().double()
         if isinstance(A, EpipolarRows):
@@ -182,6 +206,25 @@ def _backward_mode(backward: Backward | str) -> Backward:
     except ValueError:
         raise ValueError(f"ihls: backward must be 'implicit' or 'unrolled', got {backward!r}") \
             from None
+
+
+def _check_unroll_depth(unroll_depth: int | None, mode: Backward) -> None:
+    if unroll_depth is None:
+        return
+    if isinstance(unroll_depth, bool) or not isinstance(unroll_depth, int) or unroll_depth < 1:
+        raise ValueError(f"ihls: unroll_depth must be a positive integer or None, got "
+                         f"{unroll_depth!r}")
+    if mode is not Backward.UNROLLED:
+        raise ValueError(f"ihls: unroll_depth={unroll_depth} needs backward='unrolled', got "
+                         f"{mode.value!r}")
+
+
+def _unroll_from(rows: DenseGram, p: Tensor, solved: Tensor, depth: int) -> Tensor:
+    """``depth`` recorded reweighting steps from the detached (B, d) solution, every pair
+    taking all of them (no stopping test); canonical sign, (B, d) float64."""
+    # tol = -1: no relative KKT residual is below it, so no pair stops before ``depth``
+    f, *_ = iterate(rows, RobustWeight(p), solved.detach(), depth, -1.0)
+    return _canonical_sign(f)
 
 
 def _check_design(A: Tensor) -> None:

@@ -11,7 +11,12 @@ every results file under the directory (eval.py's ``results.json`` and train.py'
   paper's Tables I/II (category, method, AUC@5/10/20 in %, plus pairs, failures, ms/pair);
 * ``auc_curve.png``: recall vs pose-error threshold (0-30 deg), one subplot per benchmark;
 * ``ablation_p.png``, ``ablation_eps.png``, ``ablation_iters.png``: AUC vs the variable,
-  written only when the variable takes several values across runs;
+  written only when the variable takes several values across runs (a grid such as
+  ``hparams_search=ihls_ablation``);
+* ``ablations.md`` and ``knob_<knob>.png`` instead, for the runs of the one-at-a-time
+  ablation (``hparams_search=ihls_ablation_1d``, :mod:`~twoview.report.ablations`): one
+  table and one plot per knob, AUC@5 against its value with the std over seeds, the default
+  job on every line; ``grad_agreement.md`` from a ``benchmarks/grad_agreement.py`` JSON;
 * ``implicit_vs_unrolled.png``: memory and time bars from the JSON of
   ``benchmarks/ihls.py`` / ``benchmarks/train_step.py`` found under the dir or passed with
   ``--bench``;
@@ -24,7 +29,8 @@ every results file under the directory (eval.py's ``results.json`` and train.py'
 The package: :mod:`~twoview.report.records` reads the files into rows,
 :mod:`~twoview.report.tables` and :mod:`~twoview.report.plots` draw them,
 :mod:`~twoview.report.seeds` aggregates seeds, :mod:`~twoview.report.sweeps` reads and draws
-the validation sweeps; this module writes them all.
+the validation sweeps, :mod:`~twoview.report.ablations` reads the one-at-a-time ablation;
+this module writes them all.
 
 Example:
     >>> paths = write_report("multirun/train/2025-01-01_00-00-00_000000")
@@ -41,6 +47,13 @@ from pathlib import Path
 
 import yaml
 
+from twoview.report.ablations import (
+    collect_points,
+    format_ablations,
+    format_grad_agreement,
+    knob_lines,
+    load_grad_agreement,
+)
 from twoview.report.plots import plot_all
 from twoview.report.records import (
     ABLATION_VARS,
@@ -56,8 +69,9 @@ from twoview.report.sweeps import format_sweeps, load_sweeps, plot_sweeps
 from twoview.report.tables import format_latex, format_markdown
 
 __all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "aggregate_seeds", "collect",
-           "format_latex", "format_markdown", "format_seeds", "format_sweeps", "load_record",
-           "load_sweeps", "main", "plot_sweeps", "rows_by_benchmark", "write_report"]
+           "collect_points", "format_ablations", "format_latex", "format_markdown",
+           "format_seeds", "format_sweeps", "knob_lines", "load_record", "load_sweeps", "main",
+           "plot_sweeps", "rows_by_benchmark", "write_report"]
 
 
 def write_report(root: str | Path, out: str | Path | None = None,
@@ -95,6 +109,14 @@ def write_report(root: str | Path, out: str | Path | None = None,
                          "and no sweep JSON")
     out_dir.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
+    lines = knob_lines(collect_points(root, records, exclude=out_dir.resolve()))
+    if lines:
+        written["ablations.md"] = out_dir / "ablations.md"
+        written["ablations.md"].write_text(format_ablations(lines))
+    agreement = load_grad_agreement(root, exclude=out_dir.resolve())
+    if agreement:
+        written["grad_agreement.md"] = out_dir / "grad_agreement.md"
+        written["grad_agreement.md"].write_text(format_grad_agreement(agreement))
     if records:
         seeds_by = aggregate_seeds(records)
         rows_by = rows_by_benchmark(records)
@@ -102,7 +124,7 @@ def write_report(root: str | Path, out: str | Path | None = None,
         written["results.tex"] = out_dir / "results.tex"
         written["results.md"].write_text(format_markdown(rows_by))
         written["results.tex"].write_text(format_latex(rows_by))
-        written.update(plot_all(rows_by, bench_data, out_dir))
+        written.update(plot_all(rows_by, bench_data, out_dir, lines))
         if any(len(row.seeds) > 1 for rows in seeds_by.values() for row in rows):
             written["seeds.md"] = out_dir / "seeds.md"
             written["seeds.md"].write_text(format_seeds(seeds_by))

@@ -1,7 +1,9 @@
 """The pictures of the report (matplotlib, Agg backend).
 
 Every plot is one PNG with one subplot per benchmark (``auc_curve.png``, ``ablation_*.png``)
-or per benchmark JSON (``implicit_vs_unrolled.png``).
+or per benchmark JSON (``implicit_vs_unrolled.png``); a one-at-a-time ablation
+(:mod:`twoview.report.ablations`) gets one ``knob_<knob>.png`` per knob instead of the
+grid's ``ablation_*.png``.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from twoview.report.records import Record  # noqa: E402
+from twoview.report.ablations import PIPELINES, KnobLine  # noqa: E402
+from twoview.report.records import Record, format_value  # noqa: E402
 
 __all__ = ["ABLATION_PLOTS", "plot_ablation", "plot_all", "plot_auc_curve",
-           "plot_implicit_vs_unrolled", "recall_curve"]
+           "plot_implicit_vs_unrolled", "plot_knob", "recall_curve"]
 
 ABLATION_PLOTS: dict[str, tuple[str, ...]] = {
     "ablation_p.png": ("solver.p",),
@@ -31,7 +34,9 @@ ABLATION_PLOTS: dict[str, tuple[str, ...]] = {
 
 _XLABEL = {"solver.p": "p (solver.p)", "solver.eps": "eps (solver.eps)",
            "solver.max_iters": "K = IHLS iterations cap (solver.max_iters)",
-           "model.iterations": "M = refinement steps (model.iterations)"}
+           "model.iterations": "M = refinement steps (model.iterations)",
+           "solver.backward": "backward (solver.backward, @depth: solver.unroll_depth)",
+           "model.use_tau": "side features tau (model.use_tau)"}
 _THRESHOLDS = (5, 10, 20)
 
 
@@ -183,12 +188,72 @@ def plot_implicit_vs_unrolled(bench: Sequence[tuple[Path, dict[str, Any]]], path
     return _save(fig, path)
 
 
+def _knob_x(line: KnobLine) -> tuple[list[float], bool]:
+    """x positions of the points and whether the axis is logarithmic (positive numbers over
+    two decades or more); categorical knobs sit at 0, 1, ..."""
+    if not line.numeric:
+        return [float(i) for i in range(len(line.points))], False
+    xs = [float(p.value) for p in line.points]
+    log = min(xs) > 0 and max(xs) / min(xs) >= 100
+    return xs, log
+
+
+def plot_knob(line: KnobLine, path: Path) -> Path:
+    """AUC@5 against a knob's value (left) and the training cost (right), one line per
+    pipeline and split; error bars are the sample std over seeds where a value has several.
+    The default job's value is marked."""
+    fig, axes = _grid(1, 2, width=5.5, height=4.0)
+    ax, cost_ax = axes[0]
+    xs, log = _knob_x(line)
+    series = [(f"test {bench}, {pipe}", "-", lambda r, b=bench, q=pipe: r.test_auc(b, q, 5))
+              for bench in line.benchmarks for pipe in PIPELINES]
+    series += [(f"val, {pipe}", "--", lambda r, q=pipe: r.val_auc(q, 5)) for pipe in PIPELINES]
+    for label, style, get in series:
+        stats = [p.mean_std(get) for p in line.points]
+        if all(np.isnan(m) for m, _ in stats):
+            continue
+        ax.errorbar(xs, [m for m, _ in stats], yerr=[s for _, s in stats], fmt=style + "o",
+                    capsize=3, label=label)
+    for twin, (key, unit, color) in enumerate((("step_ms", "step time (ms)", "tab:red"),
+                                               ("peak_mib", "peak memory (MiB)", "tab:purple"))):
+        target = cost_ax if twin == 0 else cost_ax.twinx()
+        stats = [p.mean_std(lambda r, k=key: r.cost(k)) for p in line.points]
+        target.errorbar(xs, [m for m, _ in stats], yerr=[s for _, s in stats], fmt="-o",
+                        color=color, capsize=3)
+        target.set_ylabel(unit, color=color)
+    labels = [format_value(line.key, p.value) for p in line.points]
+    for a in (ax, cost_ax):
+        if log:
+            a.set_xscale("log")
+            a.minorticks_off()
+        a.set_xticks(xs, labels)
+        for x, p in zip(xs, line.points):
+            if p.is_default:
+                a.axvline(x, color="gray", linestyle=":", linewidth=1)
+        a.set_xlabel(_XLABEL.get(line.key, line.key))
+        a.grid(alpha=0.3)
+    ax.set(title=f"{line.knob}: AUC@5 (dotted: default job)", ylabel="AUC@5 (%)")
+    cost_ax.set_title(f"{line.knob}: training cost")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
 def plot_all(rows_by: dict[str, list[Record]], bench: Sequence[tuple[Path, dict[str, Any]]],
-             out_dir: Path) -> dict[str, Path]:
-    """Every plot that the data supports; returns ``{file name: path}``."""
-    written = {"auc_curve.png": plot_auc_curve(rows_by, out_dir / "auc_curve.png")}
-    for name, keys in ablation_keys(rows_by).items():
-        written[name] = plot_ablation(rows_by, keys, out_dir / name)
+             out_dir: Path, lines: Sequence[KnobLine] = ()) -> dict[str, Path]:
+    """Every plot that the data supports; returns ``{file name: path}``. With ``lines`` (a
+    one-at-a-time ablation) each knob gets ``knob_<knob>.png`` and the grid's
+    ``ablation_*.png`` (means over runs that differ in other knobs too) are not drawn."""
+    written = {}
+    if rows_by:
+        written["auc_curve.png"] = plot_auc_curve(rows_by, out_dir / "auc_curve.png")
+    if lines:
+        for line in lines:
+            name = f"knob_{line.knob}.png"
+            written[name] = plot_knob(line, out_dir / name)
+    else:
+        for name, keys in ablation_keys(rows_by).items():
+            written[name] = plot_ablation(rows_by, keys, out_dir / name)
     if bench:
         written["implicit_vs_unrolled.png"] = plot_implicit_vs_unrolled(
             bench, out_dir / "implicit_vs_unrolled.png")

@@ -26,7 +26,8 @@ __all__ = ["ABLATION_VARS", "CATEGORIES", "Record", "collect", "format_value", "
 
 ABLATION_VARS: dict[str, str] = {
     "solver.p": "p", "solver.eps": "eps", "solver.max_iters": "K",
-    "model.iterations": "M", "solver.backward": "backward", "model.use_tau": "tau",
+    "model.iterations": "M", "solver.backward": "backward", "solver.unroll_depth": "depth",
+    "model.use_tau": "tau",
 }
 """Config keys labelled in the tables, and their short names."""
 
