@@ -11,7 +11,7 @@ JSON schema of :meth:`BenchmarkResult.to_json_dict` (AUCs are fractions in [0, 1
      "auc@5": float, "auc@10": float, "auc@20": float,
      "median_error": float | null, "failures": int,
      "per_pair": [{"id": str, "err_R": float | null, "err_t": float | null,
-                   "time_s": float}, ...]}
+                   "time_s": float, "failure": str (only on a flagged failure)}, ...]}
 
 Non-finite errors (failures; NaN is treated as a failure) are written as JSON ``null``,
 so the file is strict JSON; :func:`load_results` reads ``null`` back as ``inf``.
@@ -72,7 +72,8 @@ class BenchmarkResult:
         settings: the estimator's reported settings (``Estimator.settings()``), e.g.
             ``{"threshold_px": 2.0}``.
         per_pair: one ``{"id": str, "err_R": float, "err_t": float, "time_s": float}`` per
-            pair, errors in degrees, ``inf`` for failures.
+            pair, errors in degrees, ``inf`` for failures; a failure the estimator flagged
+            also has ``"failure"``: its kind and reason, e.g. ``"cv2.error: ..."``.
     """
 
     benchmark: str
@@ -110,6 +111,14 @@ class BenchmarkResult:
         """Number of pairs with a non-finite pose error."""
         return int(np.count_nonzero(~np.isfinite(self.errors)))
 
+    def failure_counts(self) -> dict[str, int]:
+        """How many flagged failures gave each ``failure`` text (kind and reason)."""
+        counts: dict[str, int] = {}
+        for p in self.per_pair:
+            if p.get("failure"):
+                counts[p["failure"]] = counts.get(p["failure"], 0) + 1
+        return counts
+
     @property
     def ms_per_pair(self) -> float:
         """Mean estimator time per pair in milliseconds."""
@@ -132,7 +141,8 @@ class BenchmarkResult:
             "failures": self.failures,
             "per_pair": [
                 {"id": str(p["id"]), "err_R": _json_float(p["err_R"]),
-                 "err_t": _json_float(p["err_t"]), "time_s": float(p["time_s"])}
+                 "err_t": _json_float(p["err_t"]), "time_s": float(p["time_s"]),
+                 **({"failure": str(p["failure"])} if p.get("failure") else {})}
                 for p in self.per_pair
             ],
         }
@@ -149,7 +159,8 @@ class BenchmarkResult:
             raise UsageError(f"benchmark result JSON lacks keys {missing}")
         per_pair = [
             {"id": p["id"], "err_R": _from_json_float(p["err_R"]),
-             "err_t": _from_json_float(p["err_t"]), "time_s": float(p["time_s"])}
+             "err_t": _from_json_float(p["err_t"]), "time_s": float(p["time_s"]),
+             **({"failure": p["failure"]} if p.get("failure") else {})}
             for p in data["per_pair"]
         ]
         return cls(benchmark=data["benchmark"], estimator=data["estimator"], per_pair=per_pair,
@@ -243,9 +254,17 @@ def evaluate(
             for j, res in enumerate(results):
                 err_R, err_t = pair_errors(res, batch["T_0to1"][j])
                 out.per_pair.append({"id": str(ids[j]), "err_R": err_R, "err_t": err_t,
-                                     "time_s": float(res.time_s)})
+                                     "time_s": float(res.time_s), **_failure(res)})
             bar.update(len(idx))
     return out
+
+
+def _failure(res: Any) -> dict[str, str]:
+    """``{"failure": "<kind>: <reason>"}`` for a flagged failure, else ``{}``."""
+    if res.success:
+        return {}
+    kind, reason = res.info.get("kind"), res.info.get("reason")
+    return {"failure": ": ".join(str(x) for x in (kind, reason) if x) or "failure"}
 
 
 def evaluate_interleaved(

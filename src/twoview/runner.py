@@ -302,6 +302,10 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
             result.write_json(out / bench_name / f"{result.estimator}.json")
             results.append(result)
     print("\n" + format_table(results))
+    for result in results:
+        for reason, count in result.failure_counts().items():
+            print(f"{result.benchmark}/{result.estimator}: {count} of {result.n_pairs} "
+                  f"pairs failed with {reason}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(format_table(results, markdown=True) + "\n")
     return results

@@ -56,6 +56,27 @@ def test_evaluate_counts_failures(tiny):
     assert math.isinf(res.median_error)
     d = res.to_json_dict()
     assert d["median_error"] is None and d["per_pair"][0]["err_R"] is None
+    assert d["per_pair"][0]["failure"] == "on purpose" and res.failure_counts() == {
+        "on purpose": 3}
+
+
+class FailsInOpenCV(Estimator):
+    name = "fails_in_opencv"
+
+    def _estimate(self, x0, x1, K0, K1, tau):
+        import cv2
+
+        raise cv2.error("OpenCV(5.1.0) solvePoly: Assertion failed")
+
+
+def test_a_flagged_failure_keeps_its_kind_and_reason_through_json(tiny, tmp_path):
+    res = evaluate(FailsInOpenCV(), tiny, max_pairs=2, progress=False)
+    (reason,) = res.failure_counts()
+    assert reason.startswith("cv2.error: ") and "solvePoly" in reason
+    back = BenchmarkResult.from_json_dict(json.loads(json.dumps(res.to_json_dict())))
+    assert back.failure_counts() == {reason: 2}
+    ok = evaluate(build("lsq"), tiny, max_pairs=2, progress=False)
+    assert ok.failure_counts() == {} and "failure" not in ok.to_json_dict()["per_pair"][0]
 
 
 def test_evaluate_rejects_empty(tiny):
