@@ -10,13 +10,22 @@ from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
+from optional_extras import EXTRAS, needs_extra
 
 REPO = Path(__file__).resolve().parents[2]
 CONF = REPO / "conf"
 SCRIPT = REPO / "scripts" / "sweep_threshold.py"
 SWEPT = {"ransac": "threshold_px", "magsac_px": "threshold_px", "poselib": "threshold_px",
-         "ihls": "magsac_threshold_px"}
+         "ihls": "magsac_threshold_px", "superansac": "threshold_px"}
 """Estimator config -> the parameter chosen on the validation stream."""
+EXTRAS.setdefault("superansac", ("pysuperansac",))  # belongs in optional_extras.EXTRAS
+NEEDS = {"superansac": "superansac"}
+"""Estimator config -> the optional extra that building it needs."""
+
+
+def _built(names: list[str]) -> list:
+    """``names`` as parameters; those that need a missing extra skip, naming it."""
+    return [pytest.param(n, marks=needs_extra(NEEDS[n])) if n in NEEDS else n for n in names]
 
 
 def _sweep_module():
@@ -92,7 +101,7 @@ def test_the_speed_preset_is_the_fastest_setting_near_the_best() -> None:
     assert set(knobs) <= set(fast), "learned_fast.yaml writes only what it changes"
 
 
-@pytest.mark.parametrize("name", sorted(SWEPT))
+@pytest.mark.parametrize("name", _built(sorted(SWEPT)))
 def test_the_estimator_reports_the_chosen_value(name: str) -> None:
     est = _sweep_module().build_from_config(name, {SWEPT[name]: 0.6})
     assert est.settings()[SWEPT[name]] == 0.6
