@@ -17,6 +17,7 @@ import pytest
 EXTRAS: dict[str, tuple[str, ...]] = {
     "optuna": ("hydra_plugins.hydra_optuna_sweeper", "optuna"),
     "slurm": ("hydra_plugins.hydra_submitit_launcher", "submitit"),
+    "superansac": ("pysuperansac",),
 }
 """Extra of ``[project.optional-dependencies]`` -> the modules it installs."""
 

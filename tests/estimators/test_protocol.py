@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
-from optional_extras import EXTRAS, needs_extra
+from optional_extras import needs_extra
 
 REPO = Path(__file__).resolve().parents[2]
 CONF = REPO / "conf"
@@ -18,7 +18,6 @@ SCRIPT = REPO / "scripts" / "sweep_threshold.py"
 SWEPT = {"ransac": "threshold_px", "magsac_px": "threshold_px", "poselib": "threshold_px",
          "ihls": "magsac_threshold_px", "superansac": "threshold_px"}
 """Estimator config -> the parameter chosen on the validation stream."""
-EXTRAS.setdefault("superansac", ("pysuperansac",))  # belongs in optional_extras.EXTRAS
 NEEDS = {"superansac": "superansac"}
 """Estimator config -> the optional extra that building it needs."""
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
-from optional_extras import EXTRAS, needs_extra
+from optional_extras import needs_extra
 
 from twoview.data import SyntheticTwoView
 from twoview.errors import UsageError
@@ -19,7 +19,6 @@ from twoview.estimators.superansac import image_sizes
 from twoview.geometry import relative_pose_error
 from twoview.runner import config_dir
 
-EXTRAS.setdefault("superansac", ("pysuperansac",))  # belongs in optional_extras.EXTRAS
 requires_lib = needs_extra("superansac")
 
 
