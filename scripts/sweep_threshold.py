@@ -20,7 +20,9 @@ A trained estimator takes ``--ckpt``; ``--grid "a=1,2;b=3,4"`` sweeps every comb
 several constructor arguments (a list value is written ``[x+y]``, ``[]`` for an empty one;
 a speed/accuracy curve: the table has ms/pair), and with
 ``--reference "a=2,b=4"`` the choice is the fastest combination whose AUC@5 is at least the
-reference's (the current default's) instead of the most accurate one.
+reference's (the current default's) instead of the most accurate one; ``--reference 86.5``
+gives that AUC@5 as a number, for a reference that is no combination of the grid (e.g. the
+previous version's pipeline, measured on the same pairs and checkpoints).
 
 Usage:
     python scripts/sweep_threshold.py --estimator poselib --values 0.5,1,1.5,2,3 \
@@ -135,23 +137,29 @@ def bootstrap(values: list[float], errors: np.ndarray, resamples: int = 1000,
     return auc5.std(axis=0, ddof=1), wins / resamples
 
 
-def choose_fastest(rows: list[dict[str, Any]], reference: dict[str, Any] | None = None,
+def choose_fastest(rows: list[dict[str, Any]],
+                   reference: dict[str, Any] | float | None = None,
                    tolerance: float = 0.0) -> dict[str, Any]:
     """The fastest row whose AUC@5 is at least the bar minus ``tolerance`` (AUC@5 points).
 
-    The bar is the AUC@5 of the row with the ``reference`` settings, or the best row's.
+    The bar is the AUC@5 of the row with the ``reference`` settings, ``reference`` itself
+    when it is a number, or the best row's.
 
     Raises:
-        ValueError: when no row has the reference settings.
+        ValueError: when no row has the reference settings, or none reaches the bar.
     """
     if reference is None:
         bar = max(r["auc@5"] for r in rows)
+    elif isinstance(reference, (int, float)):
+        bar = float(reference)
     else:
         ref = [r for r in rows if r["settings"] == reference]
         if not ref:
             raise ValueError(f"--reference {reference} is not one of the swept combinations")
         bar = ref[0]["auc@5"]
     good = [r for r in rows if r["auc@5"] >= bar - tolerance]
+    if not good:
+        raise ValueError(f"no combination reaches AUC@5 {bar - tolerance:.2f}")
     return min(good, key=lambda r: (r["ms_per_pair"], -r["auc@5"]))
 
 
@@ -166,6 +174,16 @@ def parse_value(text: str) -> int | float | str | list[str]:
     except ValueError:
         return text
     return int(value) if value.is_integer() and "." not in text else value
+
+
+def parse_reference(text: str | None) -> dict[str, Any] | float | None:
+    """--reference: '86.5' -> 86.5 (an AUC@5), 'a=1,b=3' -> {'a': 1, 'b': 3}, None -> None."""
+    if not text:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return {k: v[0] for k, v in parse_settings(text, ",").items()}
 
 
 def parse_settings(text: str, sep: str) -> dict[str, list[int | float | str]]:
@@ -254,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
                          "--values)")
     ap.add_argument("--reference", default=None,
                     help="with --grid: 'a=1,b=3'; choose the fastest combination at least as "
-                         "accurate (AUC@5) as this one")
+                         "accurate (AUC@5) as this one; or an AUC@5 (a number) measured "
+                         "outside the grid")
     ap.add_argument("--tolerance", type=float, default=None,
                     help="with --grid: choose the fastest combination within this many AUC@5 "
                          "points of the best one (or of --reference)")
@@ -279,8 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give exactly one of --values and --grid")
     try:
         grid = parse_settings(args.grid, ";") if args.grid else None
-        reference = ({k: v[0] for k, v in parse_settings(args.reference, ",").items()}
-                     if args.reference else None)
+        reference = parse_reference(args.reference)
         values = [float(v) for v in args.values.split(",") if v.strip()] if args.values else []
     except ValueError as err:
         ap.error(str(err))

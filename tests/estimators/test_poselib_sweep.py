@@ -134,3 +134,18 @@ def test_several_checkpoints_need_a_grid(capsys: pytest.CaptureFixture) -> None:
         _module().main(["--estimator", "poselib", "--values", "1,2", "--num-pairs", "2",
                         "--ckpt", "a.ckpt", "--ckpt", "b.ckpt"])
     assert "several --ckpt need --grid" in capsys.readouterr().err
+
+
+def test_a_numeric_reference_is_an_auc_from_outside_the_grid() -> None:
+    mod = _module()
+    assert mod.parse_reference("86.5") == 86.5
+    assert mod.parse_reference("h=512,k=poselib") == {"h": 512, "k": "poselib"}
+    assert mod.parse_reference(None) is None
+    rows = [{"settings": {"h": 4096}, "auc@5": 80.0, "ms_per_pair": 200.0},
+            {"settings": {"h": 512}, "auc@5": 79.7, "ms_per_pair": 30.0},
+            {"settings": {"h": 128}, "auc@5": 79.0, "ms_per_pair": 10.0}]
+    assert mod.choose_fastest(rows, 80.0, 0.3)["settings"] == {"h": 512}
+    assert mod.choose_fastest(rows, 81.0, 1.0)["settings"] == {"h": 4096}
+    assert mod.choose_fastest(rows, 81.0, 2.0)["settings"] == {"h": 128}
+    with pytest.raises(ValueError, match="no combination reaches AUC@5 80.70"):
+        mod.choose_fastest(rows, 81.0, 0.3)
