@@ -3,16 +3,17 @@
 # g_ref from the current estimate and fits (ihls: F by IHLS; pose: the weighted, robust LM
 # polish of the pose). The paper's pipeline: start=eight_point, schedule=[ihls, ihls].
 # Every value equals LearnedEstimator's default. The schedule was chosen on the validation
-# stream, never on a benchmark, with the default job's checkpoint as CKPT (rule: the fastest
-# within 0.25 AUC@5 of the best; record conf/protocol/learned_schedule.json):
-# python scripts/sweep_threshold.py --estimator learned --ckpt CKPT --batch-size 32 --split val --preset synthetic_hard --num-pairs 500 --tolerance 0.25 --grid "schedule=[],[pose],[pose+pose],[pose+pose+pose],[pose+pose+pose+pose],[pose+pose+pose+pose+pose+pose],[ihls+pose],[ihls+pose+pose+pose],[ihls+ihls+pose+pose+pose]" --out conf/protocol/learned_schedule.json
+# stream, never on a benchmark, with the default job's three seeds as CKPT_0..2: the fastest
+# schedule whose mean AUC@5 over them is within 0.3 of the previous pipeline's on the same
+# pairs and checkpoints (86.46; record conf/protocol/learned_schedule.json):
+# python scripts/sweep_threshold.py --estimator learned --ckpt CKPT_0 --ckpt CKPT_1 --ckpt CKPT_2 --batch-size 32 --split val --preset synthetic_hard --num-pairs 500 --reference 86.46 --tolerance 0.3 --grid "schedule=[],[pose],[pose+pose],[pose+pose+pose],[pose+pose+pose+pose],[pose+pose+pose+pose+pose+pose],[ihls+pose],[ihls+pose+pose+pose],[ihls+pose+pose+pose+pose],[ihls+pose+pose+pose+pose+pose],[ihls+ihls+pose+pose+pose]" --out conf/protocol/learned_schedule.json
 _target_: twoview.estimators.build
 name: learned
 ckpt: ${ckpt}
 # F_0: poselib (PoseLib's calibrated LO-RANSAC in the PROSAC order of gamma_0; its settings
 # are conf/model/start/poselib.yaml's), guided, eight_point, or head (the checkpoint's own)
 start: poselib
-schedule: [ihls, pose, pose, pose]
+schedule: [ihls, pose, pose, pose, pose]
 # weight above which a match votes in the cheirality check of an F's pose
 inlier_threshold: 0.5
 # Levenberg-Marquardt iterations of each pose step, and its Cauchy scale in pixels

@@ -46,8 +46,8 @@ def test_estimators_benchmark_quick(tmp_path):
     settings = {row["estimator"]: row.get("settings", {}) for row in report["rows"]}
     assert settings["poselib"]["threshold_px"] == 2.0
     assert settings["learned (batched)"]["start"] == "poselib"
-    assert settings[fast_row]["schedule"] == ["ihls", "pose"]
-    assert settings["learned (batched)"]["schedule"] == ["ihls", "pose", "pose", "pose"]
+    assert settings[fast_row]["schedule"] == ["pose", "pose"]
+    assert settings["learned (batched)"]["schedule"] == ["ihls", "pose", "pose", "pose", "pose"]
     assert all(row["n_pairs"] == 8 and row["ms_per_pair"] > 0 for row in report["rows"])
     assert set(report["ratios"]) == {f"{row} / {ref}" for ref in ("magsac_px", "poselib")
                                      for row in ("learned (batched)", fast_row)}

@@ -87,7 +87,7 @@ def test_learned_knobs_are_the_validation_choices() -> None:
         assert knobs[key] == value, f"learned.yaml {key}={knobs[key]}, the sweep chose {value}"
     assert record["command"] in (CONF / "estimator" / "learned.yaml").read_text()
     sweep = _sweep_module()
-    assert record["chosen"] == sweep.choose_fastest(record["rows"], None,
+    assert record["chosen"] == sweep.choose_fastest(record["rows"], record["reference"],
                                                     record["tolerance"])["settings"]
 
 

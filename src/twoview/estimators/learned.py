@@ -38,7 +38,7 @@ from twoview.models import STARTS, GeometryHead, build_start
 __all__ = ["DEFAULT_SCHEDULE", "STEPS", "LearnedEstimator"]
 
 STEPS = ("ihls", "pose")
-DEFAULT_SCHEDULE = ("ihls", "pose", "pose", "pose")
+DEFAULT_SCHEDULE = ("ihls", "pose", "pose", "pose", "pose")
 """The schedule of ``conf/estimator/learned.yaml`` (chosen on validation, see its record)."""
 
 
