@@ -69,7 +69,8 @@ def _call(est, p: dict) -> EstimatorResult:
 
 # ----------------------------------------------------------------------------- registry
 def test_registry_lists_every_estimator():
-    assert set(available_estimators()) == {*CLASSIC, "poselib", "learned", "dfe", "gradransac"}
+    assert set(available_estimators()) == {*CLASSIC, "poselib", "superansac", "learned", "dfe",
+                                           "gradransac"}
 
 
 def test_build_unknown_name_lists_valid_names():
