@@ -11,6 +11,7 @@ Example:
 from __future__ import annotations
 
 import importlib.util
+from typing import Any
 
 import pytest
 
@@ -20,6 +21,9 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "superansac": ("pysuperansac",),
 }
 """Extra of ``[project.optional-dependencies]`` -> the modules it installs."""
+
+ESTIMATOR_EXTRAS: dict[str, str] = {"superansac": "superansac"}
+"""Registered estimator -> the extra it needs to be built."""
 
 
 def module_available(name: str) -> bool:
@@ -57,3 +61,9 @@ def needs_extra(extra: str) -> pytest.MarkDecorator:
     """A ``skipif`` mark: skip unless ``extra`` is installed, saying how to install it."""
     reason = missing_extra(extra)
     return pytest.mark.skipif(reason is not None, reason=reason or "")
+
+
+def estimator_param(name: str) -> Any:
+    """``name`` as a pytest param, skipped unless the extra its estimator needs is installed."""
+    extra = ESTIMATOR_EXTRAS.get(name)
+    return pytest.param(name, marks=needs_extra(extra)) if extra else name

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
-from optional_extras import needs_extra
+from optional_extras import estimator_param, needs_extra
 
 import twoview  # noqa: F401  (registers the resolvers the configs use)
 from twoview.estimators import ESTIMATORS, requires_checkpoint
@@ -113,7 +113,7 @@ def _registered(option: str) -> str:
     return OmegaConf.load(CONF / "estimator" / f"{option}.yaml").name
 
 
-@pytest.mark.parametrize("estimator", [e for e in _options("estimator")
+@pytest.mark.parametrize("estimator", [estimator_param(e) for e in _options("estimator")
                                        if not requires_checkpoint(_registered(e))])
 @pytest.mark.parametrize("bench", [b for b in _options("benchmark") if b.startswith("synthetic")])
 def test_eval_groups_instantiate(estimator: str, bench: str) -> None:
