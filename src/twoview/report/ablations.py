@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from twoview.report.records import ABLATION_VARS, Record, format_value
+from twoview.report.records import ABLATION_VARS, Record, config_lookup, format_value
 from twoview.report.seeds import mean_std, run_seed
 from twoview.report.tables import markdown_block
 
@@ -144,16 +144,6 @@ class KnobLine:
         return list(dict.fromkeys(found))
 
 
-def _lookup(cfg: Any, key: str | None) -> Any:
-    if key is None:
-        return None
-    for part in key.split("."):
-        if not isinstance(cfg, dict) or part not in cfg:
-            return None
-        cfg = cfg[part]
-    return cfg
-
-
 def _number(value: Any) -> Any:
     """YAML reads 1e-6 (no dot) as a string: a number when it reads as one."""
     if isinstance(value, str):
@@ -224,7 +214,7 @@ def knob_lines(runs: Sequence[PointRun]) -> list[KnobLine]:
     for knob, key in keys.items():
         groups: dict[str, tuple[Any, bool, dict[Any, PointRun]]] = {}
         members = [(r, r.value, False) for r in runs if r.knob == knob]
-        members += [(r, _number(_lookup(r.config, key)), True) for r in defaults]
+        members += [(r, _number(config_lookup(r.config, key)), True) for r in defaults]
         for run, value, is_default in members:
             label = format_value(key, value)
             _, was_default, by_seed = groups.setdefault(label, (value, is_default, {}))

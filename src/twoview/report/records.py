@@ -159,7 +159,10 @@ def _run_dir(path: Path, root: Path) -> Path | None:
     return None
 
 
-def _lookup(cfg: Any, key: str) -> Any:
+def config_lookup(cfg: Any, key: str | None) -> Any:
+    """``cfg["a"]["b"]`` for key ``"a.b"``; None where a part is missing or key is None."""
+    if key is None:
+        return None
     for part in key.split("."):
         if not isinstance(cfg, dict) or part not in cfg:
             return None
@@ -190,7 +193,7 @@ def run_variables(run_dir: Path | None) -> dict[str, Any]:
         if cfg_path.exists():
             cfg = yaml.safe_load(cfg_path.read_text()) or {}
             for key in ABLATION_VARS:
-                value = _lookup(cfg, key)
+                value = config_lookup(cfg, key)
                 if value is not None and not isinstance(value, (dict, list)):
                     out[key] = value
             break
