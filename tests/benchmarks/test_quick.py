@@ -87,8 +87,20 @@ def test_train_step_benchmark_quick(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "## Train step" in proc.stdout
     rows = json.loads(out.read_text())["rows"]
-    assert len(rows) == 3
+    assert [row["case"] for row in rows] == ["default", "backward_unrolled", "dfe"]
+    assert [row["backward"] for row in rows] == ["implicit", "unrolled", "bptt"]
     assert all(row["step_ms"] > 0 for row in rows)
+    assert rows[0]["vs_first"] == 1.0
+
+
+def test_train_step_unknown_case_is_one_line(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/train_step.py", "--cases", "default", "p_0.3",
+         "--quick", "--out", str(tmp_path / "x.json")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "unknown case 'p_0.3'" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "x.json").exists()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")

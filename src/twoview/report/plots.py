@@ -154,7 +154,7 @@ def _bench_rows(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
                         "time_ms": time_ms, "peak_mib": float(r.get("peak_mib", np.nan))})
         return "IHLS layer (forward + backward)", out
     for r in data["rows"]:
-        out.append({"label": "train step", "mode": r["backward"],
+        out.append({"label": "train step", "mode": r.get("case", r["backward"]),
                     "time_ms": float(r.get("step_ms", np.nan)),
                     "peak_mib": float(r.get("peak_mib", np.nan))})
     return "training step", out
