@@ -36,6 +36,7 @@ import torch
 
 from twoview.errors import UsageError
 from twoview.estimators import Estimator, available_estimators, requires_checkpoint
+from twoview.estimators.pretrained import pretrained_for_matcher
 from twoview.geometry import relative_pose_error, sampson_distance
 from twoview.models.matchers import LightGlueMatcher, Matcher, SIFTMatcher
 from twoview.runner import build_estimator, estimator_config
@@ -262,8 +263,9 @@ def _parser(estimators: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="magsac_px",
                    help=f"one of {', '.join(estimators)} (default magsac_px), or with --ckpt "
                         "a trained one (learned, dfe, gradransac)")
-    p.add_argument("--ckpt", help="checkpoint of a trained estimator (its tau schema must be "
-                                  "the matcher's, e.g. a head trained on experiment=rendered_lg_*)")
+    p.add_argument("--ckpt", help="checkpoint of a trained estimator, or pretrained:NAME (its "
+                                  "tau schema must be the matcher's; default for learned: the "
+                                  "matcher's shipped head, where there is one)")
     p.add_argument("--max-keypoints", type=int, default=None,
                    help="keypoint budget (default: the matcher's, SIFT 4096, LightGlue 2048)")
     p.add_argument("--ratio", type=float, default=0.8, help="SIFT: Lowe's ratio threshold")
@@ -287,11 +289,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     estimators = estimator_names()
     args = _parser(estimators).parse_args(argv)
     trained = [n for n in available_estimators() if requires_checkpoint(n)]
+    if args.matcher not in MATCHERS:
+        sys.exit(f"demo: unknown matcher {args.matcher!r}; choose from {', '.join(MATCHERS)}")
+    shipped = pretrained_for_matcher(args.matcher)
+    if args.estimator == "learned" and not args.ckpt and shipped:
+        args.ckpt = shipped
+        print(f"estimator learned: the shipped head {shipped} (--ckpt to use another)")
     if args.estimator not in (trained if args.ckpt else estimators):
         sys.exit(f"demo: unknown estimator {args.estimator!r}; choose from "
                  f"{', '.join(estimators)}, or {', '.join(trained)} with --ckpt")
-    if args.matcher not in MATCHERS:
-        sys.exit(f"demo: unknown matcher {args.matcher!r}; choose from {', '.join(MATCHERS)}")
     if args.image0 or args.image1:
         if not (args.image0 and args.image1) or args.K0 is None:
             sys.exit("demo: give --image0, --image1 and --K0 fx,fy,cx,cy (and --K1 if it "

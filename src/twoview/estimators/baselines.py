@@ -55,10 +55,7 @@ def load_head(name: str, ckpt: str | Path | None, head: nn.Module | None,
         raise ValueError(f"build({name!r}, ...): pass exactly one of ckpt=PATH or head=module")
     if head is not None:
         return head, {}
-    path = Path(ckpt)
-    if not path.is_file():
-        raise FileNotFoundError(f"{name} estimator: checkpoint not found: {path}")
-    return head_from_checkpoint(path, device=device)
+    return head_from_checkpoint(ckpt, device=device)
 
 
 class _SoftmaxVoteHead(nn.Module):

@@ -25,6 +25,7 @@ from hydra.utils import instantiate
 from torch import Tensor, nn
 
 from twoview.errors import UsageError
+from twoview.estimators.pretrained import resolve_checkpoint
 
 __all__ = ["head_from_checkpoint", "head_state_dict", "read_checkpoint"]
 
@@ -41,19 +42,19 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The dict of a Lightning checkpoint file, loaded with ``weights_only=True`` on the CPU.
 
     Args:
-        path: the checkpoint file.
+        path: the checkpoint file, or ``pretrained:<name>`` for a shipped head
+            (:mod:`twoview.estimators.pretrained`).
 
     Returns:
         The checkpoint dict; it has a ``state_dict`` dict.
 
     Raises:
         FileNotFoundError: if ``path`` is not a file.
-        UsageError: naming the file, when it cannot be read as a PyTorch checkpoint
+        UsageError: for an unknown or corrupted ``pretrained:`` name; naming the file,
+            when it cannot be read as a PyTorch checkpoint
             (corrupt, truncated or not a checkpoint) or holds no ``state_dict``.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
+    path = resolve_checkpoint(path)
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises RuntimeError, UnpicklingError, EOFError, KeyError...

@@ -79,8 +79,6 @@ class LearnedEstimator(HeadEstimator):
         if (ckpt is None) == (head is None):
             raise UsageError("learned: pass exactly one of head=module or ckpt=PATH")
         if ckpt is not None:
-            if not Path(ckpt).is_file():
-                raise FileNotFoundError(f"learned estimator: checkpoint not found: {ckpt}")
             head, _ = head_from_checkpoint(ckpt, device=device)
         if not isinstance(head, GeometryHead):
             raise UsageError(f"learned: needs a GeometryHead, got {type(head).__name__} "
