@@ -5,10 +5,10 @@
         --command "python train.py experiment=rendered_lg_ihls seed=1"
 
 Keeps the head's weights (``head.*``) and the module's hyper-parameters, drops the
-optimizer and loop state, and adds the metadata that ``twoview-pretrained`` prints: the training command, the run's commit and seed
-(from the run's ``run_record.json``), the checkpoint's monitored validation score and
-epoch, and ``--note``. Prints the file's sha256: pin it in
-``twoview.estimators.pretrained.PRETRAINED``.
+optimizer and loop state, and adds the metadata that ``twoview-pretrained`` prints: the
+training command, the run's commit and seed (from the run's ``run_record.json``), the
+checkpoint's monitored validation score and epoch, and ``--note``. Prints the file's
+sha256: pin it in ``twoview.estimators.pretrained.PRETRAINED``.
 """
 
 from __future__ import annotations

@@ -12,12 +12,16 @@ from pathlib import Path
 import pytest
 import torch
 
+from twoview.errors import UsageError
 from twoview.estimators import build
 from twoview.estimators import pretrained as pretrained_mod
 from twoview.estimators.checkpoints import read_checkpoint
-from twoview.estimators.pretrained import (METADATA_KEY, PRETRAINED, pretrained_for_matcher,
-                                           resolve_checkpoint)
-from twoview.errors import UsageError
+from twoview.estimators.pretrained import (
+    METADATA_KEY,
+    PRETRAINED,
+    pretrained_for_matcher,
+    resolve_checkpoint,
+)
 from twoview.lit import GeometryHeadModule
 from twoview.models import GeometryHead
 from twoview.models.matchers.lightglue import tau_schema as lightglue_tau_schema

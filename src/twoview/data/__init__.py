@@ -9,6 +9,7 @@ from twoview.data.matched import MatchedPairs
 from twoview.data.megadepth import MegaDepth1500, MegaDepthDataset
 from twoview.data.pairs import CalibratedPairs
 from twoview.data.rendered import RenderedTwoView
+from twoview.data.rendered_hard import Hardness
 from twoview.data.scannet import ScanNet1500, ScanNetDataset
 from twoview.data.synthetic import (
     SPLIT_CODES,
@@ -27,6 +28,7 @@ __all__ = [
     "MatchedPairs",
     "MegaDepth1500",
     "MegaDepthDataset",
+    "Hardness",
     "RenderedTwoView",
     "SPLITS",
     "SPLIT_CODES",

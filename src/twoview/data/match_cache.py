@@ -63,6 +63,9 @@ class MatchCacheDataset(Dataset):
         num_pairs: use the first ``num_pairs`` pairs (None: all the cache holds).
         verify: check each shard's sha256 against the manifest when it is first read.
         name: benchmark name (:func:`twoview.evaluation.evaluate`).
+        hardness: whether the cached pairs must have been rendered with a hardness
+            (``data=rendered_photo_hard``: True), without one (False) or either (None), so
+            that a benchmark never reads the other preset's cache under its name.
 
     Raises:
         FileNotFoundError: no cache at ``root`` (names the builder command).
@@ -84,7 +87,8 @@ class MatchCacheDataset(Dataset):
     """
 
     def __init__(self, root: str | Path, max_matches: int = 2048, num_pairs: int | None = None,
-                 verify: bool = True, name: str = "rendered_lg") -> None:
+                 verify: bool = True, name: str = "rendered_lg",
+                 hardness: bool | None = None) -> None:
         super().__init__()
         if int(max_matches) < 8:
             raise UsageError(f"max_matches must be >= 8, got {max_matches}")
@@ -93,6 +97,13 @@ class MatchCacheDataset(Dataset):
         if not self.manifest.get("tau_schema"):
             raise UsageError(f"match cache {self.root}: the manifest names no tau schema")
         self.tau_schema = tuple(self.manifest["tau_schema"])
+        dataset = (self.manifest.get("config") or {}).get("dataset") or {}
+        hard = bool(dataset.get("hardness"))
+        if hardness is not None and hard != bool(hardness):
+            raise UsageError(f"match cache {self.root}: its pairs were rendered "
+                             f"{'with' if hard else 'without'} a hardness, benchmark {name} "
+                             f"needs them {'with' if hardness else 'without'}; point "
+                             "data.match_cache_dir at the right cache")
         self.shards = sorted(self.manifest["shards"], key=lambda s: s["start"])
         have = 0
         for s in self.shards:  # contiguous from 0

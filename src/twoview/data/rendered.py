@@ -26,7 +26,7 @@ The ground-truth correspondences of a pair come from its depth maps
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,14 @@ import torch
 from torch.utils.data import Dataset
 
 from twoview.data.rendered_cameras import sample_intrinsics, sample_orbit_cameras
+from twoview.data.rendered_hard import (
+    Hardness,
+    add_box_copies,
+    add_occluders,
+    degrade,
+    harden_faces,
+    sample_light,
+)
 from twoview.data.rendered_scene import (
     ROOM_PLANES,
     TEXTURE_NAMES,
@@ -48,6 +56,7 @@ from twoview.data.rendered_scene import (
 from twoview.errors import UsageError
 
 __all__ = [
+    "Hardness",
     "ROOM_PLANES",
     "TEXTURE_NAMES",
     "RenderedTwoView",
@@ -103,7 +112,6 @@ class RenderedTwoView(Dataset):
         image_size: (H, W) of the rendered images.
         max_rotation_deg: largest relative rotation between the two cameras.
         baseline: (min, max) baseline length in metres.
-        noise_std: std of Gaussian pixel noise added to the images (0: none).
         name: benchmark name reported by :func:`twoview.evaluation.evaluate`.
         rotation_deg: (min, max) relative rotation in degrees: camera 1 orbits the point
             camera 0 looks at (:func:`~twoview.data.rendered_cameras.sample_orbit_cameras`;
@@ -111,6 +119,10 @@ class RenderedTwoView(Dataset):
             sampling of :func:`sample_cameras`.
         textures: names from :data:`TEXTURE_NAMES` the faces draw from (None: all), e.g.
             disjoint lists for the training and the test split.
+        hardness: the conditions that make real matchers fail
+            (:class:`~twoview.data.rendered_hard.Hardness`, or its fields as a mapping):
+            repeated structure, low texture, illumination change, blur, noise, JPEG, scale
+            change and occluders. None or neutral: the plain rooms, pair for pair.
 
     Each item (H, W = ``image_size``): ``image0``, ``image1``: (1, H, W) float32 in [0, 1];
     ``depth0``, ``depth1``: (H, W) float32 metres (0 where invalid); ``mask0``, ``mask1``:
@@ -120,9 +132,10 @@ class RenderedTwoView(Dataset):
 
     def __init__(self, split: str = "train", seed: int = 0, num_pairs: int = 1000,
                  image_size: Sequence[int] = (240, 320), max_rotation_deg: float = 20.0,
-                 baseline: Sequence[float] = (0.1, 0.8), noise_std: float = 0.0,
-                 name: str = "rendered", rotation_deg: Sequence[float] | None = None,
-                 textures: Sequence[str] | None = None) -> None:
+                 baseline: Sequence[float] = (0.1, 0.8), name: str = "rendered",
+                 rotation_deg: Sequence[float] | None = None,
+                 textures: Sequence[str] | None = None,
+                 hardness: Hardness | Mapping[str, Any] | None = None) -> None:
         super().__init__()
         if split not in SPLIT_CODES:
             raise UsageError(f"split must be one of {tuple(SPLIT_CODES)}, got {split!r}")
@@ -132,7 +145,6 @@ class RenderedTwoView(Dataset):
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.max_rotation_deg = float(max_rotation_deg)
         self.baseline = (float(baseline[0]), float(baseline[1]))
-        self.noise_std = float(noise_std)
         self.name = name
         self.rotation_deg = None if rotation_deg is None else (float(rotation_deg[0]),
                                                                float(rotation_deg[1]))
@@ -142,6 +154,15 @@ class RenderedTwoView(Dataset):
                              f"{list(self.rotation_deg)}")
         self.textures = None if textures is None else tuple(str(t) for t in textures)
         self._texture_ids = texture_indices(self.textures)
+        if hardness is not None and not isinstance(hardness, Hardness):
+            try:
+                hardness = Hardness(**dict(hardness))
+            except TypeError as err:
+                raise UsageError(f"hardness: {err}") from err
+        self.hardness = None if hardness is None or hardness.neutral else hardness
+        if self.hardness is not None and self.rotation_deg is None \
+                and self.hardness.distance_ratio != Hardness().distance_ratio:
+            raise UsageError("hardness.distance_ratio needs the orbit cameras (rotation_deg)")
 
     def __len__(self) -> int:
         return self.num_pairs
@@ -151,27 +172,49 @@ class RenderedTwoView(Dataset):
         ss = np.random.SeedSequence([self.seed, SPLIT_CODES[self.split], int(index)])
         return np.random.default_rng(ss)
 
-    def scene(self, index: int) -> tuple[Scene, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The scene and cameras of item ``index``: ``(scene, K0, K1, T0_w2c, T1_w2c)``."""
+    def hardness_rng(self, index: int) -> np.random.Generator:
+        """The generator of item ``index``'s hardness draws, apart from :meth:`rng`'s."""
+        return np.random.default_rng(
+            np.random.SeedSequence([self.seed, SPLIT_CODES[self.split], int(index), 1]))
+
+    def scene(self, index: int, hardness_rng: np.random.Generator | None = None
+              ) -> tuple[Scene, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The scene and cameras of item ``index``: ``(scene, K0, K1, T0_w2c, T1_w2c)``.
+
+        With a hardness, its geometry draws come from ``hardness_rng`` (default: a fresh
+        :meth:`hardness_rng`); pass one to continue drawing from it afterwards."""
         rng = self.rng(index)
         scene = make_scene(rng, None if self.textures is None else self._texture_ids)
+        hard = self.hardness
+        if hard is not None:
+            if hardness_rng is None:
+                hardness_rng = self.hardness_rng(index)
+            scene = add_box_copies(harden_faces(scene, hard, hardness_rng), hard, hardness_rng)
         if self.rotation_deg is not None:
-            return (scene, *sample_orbit_cameras(rng, scene, self.image_size, self.rotation_deg))
-        return (scene, *sample_cameras(rng, self.image_size, self.max_rotation_deg,
-                                       self.baseline))
+            ratio = Hardness().distance_ratio if hard is None else hard.distance_ratio
+            K0, K1, T0, T1 = sample_orbit_cameras(rng, scene, self.image_size,
+                                                  self.rotation_deg, distance_ratio=ratio)
+        else:
+            K0, K1, T0, T1 = sample_cameras(rng, self.image_size, self.max_rotation_deg,
+                                            self.baseline)
+        if hard is not None:
+            scene = add_occluders(scene, (T0, T1), (K0, K1), self.image_size, hard,
+                                  hardness_rng, self._texture_ids)
+        return scene, K0, K1, T0, T1
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} pairs")
-        scene, K0, K1, T0, T1 = self.scene(index)
-        noise_rng = np.random.default_rng(
-            np.random.SeedSequence([self.seed, SPLIT_CODES[self.split], index, 1]))
+        hard_rng = self.hardness_rng(index)
+        scene, K0, K1, T0, T1 = self.scene(index, hard_rng)
+        lights = None if self.hardness is None else sample_light(scene, self.hardness, hard_rng)
         item: dict[str, Any] = {}
         for view, (K, T) in enumerate(((K0, T0), (K1, T1))):
-            image, depth, mask = render_view(scene, K, T, self.image_size)
-            if self.noise_std > 0:
-                image = np.clip(image + noise_rng.normal(0, self.noise_std, image.shape), 0, 1)
+            image, depth, mask = render_view(scene, K, T, self.image_size,
+                                             None if lights is None else lights[view])
+            if self.hardness is not None:
+                image = degrade(image, self.hardness, hard_rng)
             item[f"image{view}"] = torch.from_numpy(image.astype(np.float32))[None]
             item[f"depth{view}"] = torch.from_numpy(depth)
             item[f"mask{view}"] = torch.from_numpy(mask)
@@ -186,5 +229,6 @@ class RenderedTwoView(Dataset):
     def __repr__(self) -> str:
         extra = "" if self.rotation_deg is None else f", rotation_deg={self.rotation_deg}"
         extra += "" if self.textures is None else f", textures={list(self.textures)}"
+        extra += "" if self.hardness is None else f", hardness={self.hardness.as_dict()}"
         return (f"RenderedTwoView(split={self.split!r}, seed={self.seed}, "
                 f"num_pairs={self.num_pairs}, image_size={self.image_size}{extra})")

@@ -88,6 +88,7 @@ def sample_orbit_cameras(
     rng: np.random.Generator, scene: Scene, image_size: Sequence[int],
     rotation_deg: Sequence[float] = (5.0, 60.0), min_overlap: float = 0.3,
     min_room_frac: float = 0.3, max_tries: int = 1000,
+    distance_ratio: Sequence[float] = (0.8, 1.2),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Two cameras whose relative rotation is drawn uniformly from ``rotation_deg``.
 
@@ -100,6 +101,8 @@ def sample_orbit_cameras(
         min_overlap: least fraction of view 0 (coarse grid) visible in view 1.
         min_room_frac: least fraction of each view showing the room's walls, floor or ceiling.
         max_tries: candidates drawn before giving up.
+        distance_ratio: (min, max) of camera 1's distance to the target over camera 0's: a
+            wider range adds scale change (forward motion).
 
     Returns:
         K0, K1: (3, 3); T0, T1: (4, 4) world-to-camera poses.
@@ -110,6 +113,9 @@ def sample_orbit_cameras(
     lo, hi = float(rotation_deg[0]), float(rotation_deg[1])
     if not 0.0 <= lo <= hi <= 90.0:
         raise UsageError(f"rotation_deg must satisfy 0 <= min <= max <= 90, got {[lo, hi]}")
+    if not 0.0 < float(distance_ratio[0]) <= float(distance_ratio[1]):
+        raise UsageError(f"distance_ratio must satisfy 0 < min <= max, got "
+                         f"{list(distance_ratio)}")
     h, w = int(image_size[0]), int(image_size[1])
     K0, K1 = sample_intrinsics(rng, image_size)
     x_lo, y_floor, z_lo = scene.origin[0]
@@ -128,7 +134,7 @@ def sample_orbit_cameras(
         c0 = target + rng.uniform(1.5, 4.0) * back
         axis = np.array([0.0, 1.0, 0.0]) + 0.3 * rng.normal(size=3)
         sign = 1.0 if rng.uniform() < 0.5 else -1.0
-        c1 = target + rng.uniform(0.8, 1.2) * (_rot(axis, sign * angle) @ (c0 - target))
+        c1 = target + rng.uniform(*distance_ratio) * (_rot(axis, sign * angle) @ (c0 - target))
         if not ((c0 > lower).all() and (c0 < upper).all() and (c1 > lower).all()
                 and (c1 < upper).all()):
             continue

@@ -18,8 +18,8 @@ import numpy as np
 
 from twoview.errors import UsageError
 
-__all__ = ["ROOM_PLANES", "TEXTURE_NAMES", "Scene", "cast_rays", "make_scene", "render_view",
-           "texture_indices"]
+__all__ = ["ROOM_PLANES", "TEXTURE_NAMES", "Scene", "cast_rays", "face_texture", "make_scene",
+           "render_view", "shading", "texture_indices"]
 
 TEXTURE_NAMES = ("astronaut", "camera", "coffee", "chelsea", "brick", "grass", "gravel",
                  "rocket", "moon", "text", "coins", "page", "hubble_deep_field",
@@ -76,6 +76,8 @@ class Scene:
         density: (P,) texels per metre.
         offset: (P, 2) texel offset of the rectangle's origin.
         gain: (P, 2) intensity ``gain, bias`` applied to the texture.
+        period: (P,) texels of a square tile of the texture repeated over the face (a
+            periodic texture), 0 for the texture itself; None: no face is tiled.
     """
 
     origin: np.ndarray
@@ -86,6 +88,7 @@ class Scene:
     density: np.ndarray
     offset: np.ndarray
     gain: np.ndarray
+    period: np.ndarray | None = None
 
     @property
     def normal(self) -> np.ndarray:
@@ -195,12 +198,46 @@ def cast_rays(scene: Scene, K: np.ndarray, T_w2c: np.ndarray, pixels: np.ndarray
     return np.where(hit, depth, 0.0), np.where(hit, plane, -1), np.where(hit[:, None], uv, 0.0)
 
 
-def render_view(scene: Scene, K: np.ndarray, T_w2c: np.ndarray, image_size: Sequence[int]
+def face_texture(scene: Scene, p: int) -> tuple[np.ndarray, int]:
+    """The image face ``p`` samples and the remap border mode: its texture (mirrored at the
+    border), or for a tiled face the (period, period) tile cut at its offset, wrapped."""
+    texture = _textures()[scene.texture[p]]
+    period = 0 if scene.period is None else int(scene.period[p])
+    if period <= 0:
+        return texture, cv2.BORDER_REFLECT_101
+    h, w = texture.shape
+    period = min(period, h, w)
+    y0, x0 = int(scene.offset[p, 1]) % (h - period + 1), int(scene.offset[p, 0]) % (w - period + 1)
+    return np.ascontiguousarray(texture[y0:y0 + period, x0:x0 + period]), cv2.BORDER_WRAP
+
+
+def shading(scene: Scene, K: np.ndarray, T_w2c: np.ndarray, pixels: np.ndarray,
+            depth: np.ndarray, plane: np.ndarray, light: np.ndarray,
+            ambient: float = 0.35) -> np.ndarray:
+    """(N,) Lambertian shading of the hits by a point light at world ``light`` (3,):
+    ``ambient + (1 - ambient) cos`` of the angle between the face normal (turned to the
+    camera) and the direction to the light, 1 where nothing was hit."""
+    R, t = T_w2c[:3, :3], T_w2c[:3, 3]
+    centre = -R.T @ t
+    rays = np.concatenate([pixels, np.ones((len(pixels), 1))], 1) @ np.linalg.inv(K).T
+    X = centre + depth[:, None] * (rays @ R)
+    hit = plane >= 0
+    n = scene.normal[np.where(hit, plane, 0)]
+    n = np.where(((centre - X) * n).sum(1, keepdims=True) < 0, -n, n)
+    to_light = light - X
+    cos = (n * to_light).sum(1) / np.maximum(np.linalg.norm(to_light, axis=1), 1e-9)
+    return np.where(hit, ambient + (1.0 - ambient) * np.clip(cos, 0.0, 1.0), 1.0)
+
+
+def render_view(scene: Scene, K: np.ndarray, T_w2c: np.ndarray, image_size: Sequence[int],
+                light: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render one view by inverse mapping per plane.
 
     Args:
         scene: the planes; K: (3, 3); T_w2c: (4, 4) world-to-camera; image_size: (H, W).
+        light: (3,) world position of a point light shading the faces (:func:`shading`);
+            None: unshaded.
 
     Returns:
         image: (H, W) float32 in [0, 1]; depth: (H, W) float32 metres (0 where invalid);
@@ -211,15 +248,17 @@ def render_view(scene: Scene, K: np.ndarray, T_w2c: np.ndarray, image_size: Sequ
     pixels = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float64)
     depth, plane, uv = cast_rays(scene, K, T_w2c, pixels)
     image = np.zeros(h * w, np.float32)
-    textures = _textures()
     for p in np.unique(plane[plane >= 0]):
         sel = np.flatnonzero(plane == p)
         tex_xy = np.zeros((-(-sel.size // 256) * 256, 2), np.float32)  # remap: < 32767 rows
         tex_xy[:sel.size] = uv[sel] * scene.density[p] + scene.offset[p]
         maps = tex_xy.reshape(-1, 256, 2)
-        vals = cv2.remap(textures[scene.texture[p]], maps[..., 0], maps[..., 1],
-                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        texture, border = face_texture(scene, p)
+        vals = cv2.remap(texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
+                         borderMode=border)
         image[sel] = scene.gain[p, 0] * vals.ravel()[:sel.size] + scene.gain[p, 1]
+    if light is not None:
+        image *= shading(scene, K, T_w2c, pixels, depth, plane, light).astype(np.float32)
     image = np.clip(image, 0.0, 1.0).reshape(h, w)
     return image, depth.astype(np.float32).reshape(h, w), (plane >= 0).reshape(h, w)
 
