@@ -214,3 +214,22 @@ def test_tiny_caches_of_the_preset_and_the_benchmark_check(tmp_path: Path, stub_
     with pytest.raises(UsageError, match=f"rendered {'with' if hard else 'without'} a "
                                          "hardness, benchmark b needs them"):
         MatchCacheDataset(root, hardness=not hard, name="b")
+
+
+@pytest.mark.parametrize("experiment", ["rendered_lg_hard_ihls", "rendered_lg_hard_dfe",
+                                        "rendered_lg_hard_gradransac"])
+def test_hard_experiments_compose_and_refuse_a_plain_cache(experiment: str,
+                                                           stub_match_cache: Path) -> None:
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("train", [f"experiment={experiment}",
+                                f"data.match_cache_dir={stub_match_cache}"])
+    assert cfg.final_eval.benchmarks == ["rendered_lg_hard"] and cfg.data.val.num_pairs == 200
+    module = instantiate(cfg.module)
+    assert tuple(module.head.tau_schema) == tuple(
+        MatchCacheDataset(stub_match_cache / "train").tau_schema)
+    with pytest.raises(UsageError, match="rendered without a hardness, benchmark "
+                                         "rendered_lg_hard needs them with"):
+        MatchCacheDataset(**{k: v for k, v in cfg.benchmark.dataset.items() if k != "_target_"})
