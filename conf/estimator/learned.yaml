@@ -19,3 +19,6 @@ inlier_threshold: 0.5
 # Levenberg-Marquardt iterations of each pose step, and its Cauchy scale in pixels
 polish_iterations: 10
 polish_kernel_px: 1.0
+# keep the start's pose where it beats the learned one on all matches by the MSAC score
+# truncated at guard_px pixels (null: off)
+guard_px: null

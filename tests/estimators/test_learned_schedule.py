@@ -157,6 +157,7 @@ def test_the_estimator_leaves_the_head_as_it_was(batch: dict) -> None:
     (dict(polish_iterations=0), "polish_iterations must be >= 1"),
     (dict(polish_kernel_px=0.0), "polish_kernel_px must be > 0"),
     (dict(inlier_threshold=1.0), r"inlier_threshold must lie in \[0, 1\)"),
+    (dict(guard_px=0.0), "guard_px must be > 0 or None"),
 ])
 def test_bad_knobs_are_one_line_errors(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match) as err:
@@ -174,7 +175,7 @@ def test_the_learned_estimator_needs_a_geometry_head() -> None:
 def test_settings_report_the_knobs_of_the_pipeline_that_runs() -> None:
     est = build("learned", head=_head(), start="guided", schedule=["ihls", "pose"])
     assert est.settings() == {"start": "guided", "schedule": ["ihls", "pose"],
-                              "polish_iterations": 10}
+                              "polish_iterations": 10, "guard_px": None}
     assert build("learned", head=_head(), start=PoseLibStart(threshold_px=3.0)
                  ).settings()["start"] == "PoseLibStart"
 
@@ -205,3 +206,34 @@ def test_ckpt_reaches_every_plain_learned_estimator_config() -> None:
                                   {"learned_fast": "other.ckpt"}, "head.ckpt")
     assert out == {"learned": "head.ckpt", "learned_fast": "other.ckpt"}
     assert with_default_checkpoint(["learned"], {}, None) == {}
+
+
+def _msac(res, K0, K1, x0, x1, mask, px: float) -> float:
+    from twoview.geometry import sampson_distance
+    R, t = torch.as_tensor(res.R)[None], torch.as_tensor(res.t)[None]
+    F = fundamental_from_essential(skew(t) @ R, K0[None], K1[None])
+    d2 = sampson_distance(x0[None], x1[None], F, squared=True)[0]
+    return float(d2.clamp_max(px ** 2)[mask].sum())
+
+
+def test_the_guard_keeps_the_better_of_the_start_and_the_learned_pose(batch: dict) -> None:
+    """guard_px: per pair, the pose with the lower MSAC cost on all valid matches among the
+    start's (schedule []) and the unguarded pipeline's, with an untrained head whose
+    weights mislead."""
+    ds = SyntheticTwoView("synthetic_hard", seed=1, num_pairs=6, num_matches=(96, 160))
+    hard = collate_pairs([ds[i] for i in range(6)])
+    head = _head()
+    start = build("learned", head=head, schedule=[]).estimate_batch(hard)
+    plain = build("learned", head=head).estimate_batch(hard)
+    guarded = build("learned", head=head, guard_px=2.0).estimate_batch(hard)
+    x0, x1, _, mask, K0, K1 = _f64(hard)
+    picked_start = 0
+    for i, (s0, p0, g0) in enumerate(zip(start, plain, guarded)):
+        costs = [_msac(r, K0[i], K1[i], x0[i], x1[i], mask[i], 2.0) for r in (s0, p0)]
+        expect = s0 if costs[0] < costs[1] else p0
+        picked_start += costs[0] < costs[1]
+        np.testing.assert_allclose(g0.R, expect.R, atol=1e-12)
+        np.testing.assert_allclose(g0.t, expect.t, atol=1e-12)
+        assert g0.info["kept_start"] == (costs[0] < costs[1])
+        assert _msac(g0, K0[i], K1[i], x0[i], x1[i], mask[i], 2.0) <= min(costs) + 1e-9
+    assert picked_start >= 1  # the untrained head loses somewhere: the guard acted

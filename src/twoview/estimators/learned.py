@@ -13,6 +13,13 @@ of its F by the weighted cheirality vote. The result is the last estimate, with 
 that vote when it is an F. The paper's pipeline is ``start="eight_point"`` with
 ``schedule=["ihls"] * M``; ``schedule=[]`` returns the start's estimate.
 
+``guard_px`` keeps the learned estimator from ending below the classic search inside it:
+where the start gave a pose, the result is the start's pose whenever that pose scores
+better on all matches than the learned one, by the MSAC score (the Sampson distance in
+pixels, squared and truncated at ``guard_px``, summed over the valid matches) that a robust
+search itself maximises. It reads no weight, so weights learned on another outlier model
+cannot make a pose win that the matches do not support.
+
 Fixed inside (not knobs): pairs run :attr:`~HeadEstimator.chunk_pairs` at a time; fewer
 than 8 valid matches is a failure; the cheirality vote falls back to all valid matches
 where fewer than 5 weights exceed ``inlier_threshold``; the polish's damping is
@@ -32,7 +39,7 @@ from twoview.errors import UsageError
 from twoview.estimators.base import register
 from twoview.estimators.checkpoints import head_from_checkpoint
 from twoview.estimators.heads import HeadEstimator, pose_of_estimate
-from twoview.geometry import fundamental_from_essential, refine_pose, skew
+from twoview.geometry import fundamental_from_essential, refine_pose, sampson_distance, skew
 from twoview.models import STARTS, GeometryHead, build_start
 
 __all__ = ["DEFAULT_SCHEDULE", "STEPS", "LearnedEstimator"]
@@ -60,6 +67,8 @@ class LearnedEstimator(HeadEstimator):
         inlier_threshold: weight above which a match votes in the cheirality check.
         polish_iterations: Levenberg-Marquardt iterations of each pose step (>= 1).
         polish_kernel_px: Cauchy scale of the polish in pixels, > 0 (None: least squares).
+        guard_px: truncation (pixels, > 0) of the MSAC score that decides between the
+            start's pose and the learned one (module docstring); None: no guard.
 
     Raises:
         ValueError: a bad knob, neither or both of ``head`` and ``ckpt``, or an unreadable
@@ -68,13 +77,14 @@ class LearnedEstimator(HeadEstimator):
     """
 
     name = "learned"
-    reported = ("start", "schedule", "polish_iterations")
+    reported = ("start", "schedule", "polish_iterations", "guard_px")
 
     def __init__(
         self, head: nn.Module | None = None, *, ckpt: str | Path | None = None,
         device: str | torch.device = "cpu", start: str | nn.Module = "poselib",
         schedule: Sequence[str] = DEFAULT_SCHEDULE, inlier_threshold: float = 0.5,
         polish_iterations: int = 10, polish_kernel_px: float | None = 1.0,
+        guard_px: float | None = None,
     ) -> None:
         if (ckpt is None) == (head is None):
             raise UsageError("learned: pass exactly one of head=module or ckpt=PATH")
@@ -95,6 +105,9 @@ class LearnedEstimator(HeadEstimator):
         if not (polish_kernel_px is None or polish_kernel_px > 0):
             raise UsageError(f"learned: polish_kernel_px must be > 0 or None; "
                              f"got {polish_kernel_px}")
+        if not (guard_px is None or guard_px > 0):
+            raise UsageError(f"learned: guard_px must be > 0 or None; got {guard_px}")
+        self.guard_px = None if guard_px is None else float(guard_px)
         if isinstance(start, str):
             if start != "head" and start not in STARTS:
                 raise UsageError(f"learned: start must be 'head' or one of "
@@ -113,7 +126,8 @@ class LearnedEstimator(HeadEstimator):
         return (f"LearnedEstimator(start={self.start!r}, schedule={self.schedule}, "
                 f"inlier_threshold={self.inlier_threshold}, "
                 f"polish_iterations={self.polish_iterations}, "
-                f"polish_kernel_px={self.polish_kernel_px}, ckpt={self.checkpoint!r})")
+                f"polish_kernel_px={self.polish_kernel_px}, guard_px={self.guard_px}, "
+                f"ckpt={self.checkpoint!r})")
 
     def _poses(self, x0: Tensor, x1: Tensor, tau: Tensor, mask: Tensor, K0: Tensor,
                K1: Tensor, tau_schema: Any) -> tuple[Tensor, Tensor, Tensor, Tensor,
@@ -149,7 +163,22 @@ class LearnedEstimator(HeadEstimator):
             pose, Fc = (R, t), None
             F = fundamental_from_essential(skew(t) @ R, frame.K0, frame.K1)
         R, t = pose if pose is not None else self._vote(F, gamma, frame)
-        return R, t, gamma, finite, {"converged": converged}
+        info = {"converged": converged}
+        if self.guard_px is not None and fit.R is not None:
+            keep_start = fit.has_pose & (self._msac(fit.R, fit.t, frame)
+                                         < self._msac(R, t, frame))
+            R = torch.where(keep_start[:, None, None], fit.R.to(R.dtype), R)
+            t = torch.where(keep_start[:, None], fit.t.to(t.dtype), t)
+            info["kept_start"] = keep_start
+        return R, t, gamma, finite, info
+
+    def _msac(self, R: Tensor, t: Tensor, frame: Any) -> Tensor:
+        """(B,) MSAC cost of poses on all valid matches: sum of min(d^2, guard_px^2) with
+        d the pixel Sampson distance; lower is better."""
+        F = fundamental_from_essential(skew(t) @ R, frame.K0, frame.K1)
+        d2 = sampson_distance(frame.x0, frame.x1, F, squared=True)
+        d2 = torch.nan_to_num(d2, nan=float("inf")).clamp_max(self.guard_px ** 2)
+        return (d2 * frame.valid).sum(-1)
 
     def _vote(self, F: Tensor, gamma: Tensor, frame: Any) -> tuple[Tensor, Tensor]:
         R, t, _ = pose_of_estimate(F, gamma, frame.x0, frame.x1, frame.mask, frame.K0,
