@@ -8,5 +8,4 @@ dataset:
   root: ${data.match_cache_dir}/test
   max_matches: 2048
   name: rendered_lg
-  hardness: false
 max_pairs: null
