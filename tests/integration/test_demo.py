@@ -105,8 +105,11 @@ def test_demo_lightglue_on_given_images(tmp_path: Path, estimator: str,
 
 
 def test_demo_learned_without_a_shipped_head_needs_a_checkpoint() -> None:
-    with pytest.raises(SystemExit, match="^demo: unknown estimator 'learned'.* with --ckpt"):
+    with pytest.raises(SystemExit, match="^demo: learned needs --ckpt .*no head ships for "
+                                         "matcher sift$"):
         demo.main(["--matcher", "sift", "--estimator", "learned"])
+    with pytest.raises(SystemExit, match="^demo: unknown estimator 'lerned'"):
+        demo.main(["--matcher", "sift", "--estimator", "lerned"])
 
 
 def test_demo_runs_a_trained_head_and_refuses_a_foreign_tau_schema(
