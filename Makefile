@@ -38,7 +38,8 @@ lint:
 # The one-at-a-time IHLS ablation (docs/ABLATIONS.md): every point of conf/ablation (17, the
 # default job among them) at ABLATION_SEEDS, the points ABLATION_EXTRA_POINTS at
 # ABLATION_EXTRA_SEEDS as well, the gradient agreement of the backwards at init and at the
-# default run's checkpoint, then the report (ablations.md, knob_*.png, grad_agreement.md)
+# default run's checkpoint, the step time and memory of every point in one interleaved run
+# (benchmarks/train_step.py), then the report (ablations.md, knob_*.png, grad_agreement.md)
 # into docs/ablations. 19 training runs; expected CPU cost on the 2-core machine, quiet:
 # about 1.5 h (a default-job run trains in about 3.5 min and evaluates its two rows on the
 # 500 synthetic_hard pairs in about 1 min; unrolled, M = 3, 4 train slower, M = 0, 1 and
@@ -57,4 +58,5 @@ ablations: install
 	$(PYTHON) train.py -m hparams_search=ihls_ablation_1d_seeds +ablation=$(ABLATION_EXTRA_POINTS) seed=$(ABLATION_EXTRA_SEEDS) hydra.sweep.dir=$(ABLATION_DIR) $(ABLATION_ARGS)
 	$(PYTHON) benchmarks/grad_agreement.py --out $(ABLATION_DIR)/grad_agreement_init.json
 	$(PYTHON) benchmarks/grad_agreement.py --ckpt $(ABLATION_DIR)/default_seed$(ABLATION_FIRST_SEED)/checkpoints/last.ckpt --out $(ABLATION_DIR)/grad_agreement_trained.json
+	$(PYTHON) benchmarks/train_step.py --cases all --repeats 5 --out $(ABLATION_DIR)/train_step.json
 	$(PYTHON) -m twoview.report $(ABLATION_DIR) --out docs/ablations
