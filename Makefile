@@ -40,10 +40,10 @@ lint:
 # ABLATION_EXTRA_SEEDS as well, the gradient agreement of the backwards at init and at the
 # default run's checkpoint, the step time and memory of every point in one interleaved run
 # (benchmarks/train_step.py), then the report (ablations.md, knob_*.png, grad_agreement.md)
-# into docs/ablations. 19 training runs; expected CPU cost on the 2-core machine, quiet:
-# about 1.5 h (a default-job run trains in about 3.5 min and evaluates its two rows on the
-# 500 synthetic_hard pairs in about 1 min; unrolled, M = 3, 4 train slower, M = 0, 1 and
-# K = 5 faster), more under other jobs' load. ABLATION_ARGS: more overrides for every run.
+# into docs/ablations. 19 training runs: measured 1 h 31 min of wall clock on the 2-core
+# machine as two concurrent single-thread multiruns beside other jobs (docs/ABLATIONS.md),
+# about 1.5 h run one after the other on a quiet machine. ABLATION_ARGS: more overrides
+# for every run.
 ABLATION_STAMP := $(shell date +%Y-%m-%d_%H-%M-%S)
 ABLATION_DIR ?= multirun/ablation_1d/$(ABLATION_STAMP)
 ABLATION_SEEDS ?= 0
