@@ -56,8 +56,8 @@ def test_demo_motorcycle(tmp_path: Path, estimator: str, capsys: pytest.CaptureF
 def test_demo_rejects_bad_arguments() -> None:
     with pytest.raises(SystemExit, match="unknown estimator"):
         demo.main(["--estimator", "nope"])
-    with pytest.raises(SystemExit, match="unknown estimator"):
-        demo.main(["--estimator", "learned"])  # needs a checkpoint
+    with pytest.raises(SystemExit, match="learned needs --ckpt"):
+        demo.main(["--estimator", "learned"])  # SIFT: no shipped head, needs a checkpoint
     with pytest.raises(SystemExit, match="unknown matcher"):
         demo.main(["--matcher", "superpoint"])
     with pytest.raises(SystemExit, match="--K0"):
