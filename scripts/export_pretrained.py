@@ -14,12 +14,12 @@ sha256: pin it in ``twoview.estimators.pretrained.PRETRAINED``.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
 import torch
 
+from twoview.data.match_cache_build import file_sha256
 from twoview.estimators.checkpoints import head_from_checkpoint, read_checkpoint
 from twoview.estimators.pretrained import METADATA_KEY
 
@@ -57,7 +57,7 @@ def main() -> None:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     out = args.out_dir / f"{args.name}.ckpt"
     torch.save({"state_dict": state, "hyper_parameters": hparams, METADATA_KEY: meta}, out)
-    digest = hashlib.sha256(out.read_bytes()).hexdigest()
+    digest = file_sha256(out)
     print(json.dumps(meta, indent=2))
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB), sha256 {digest}")
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from twoview.data.match_cache_build import file_sha256
 from twoview.errors import UsageError
 from twoview.estimators import build
-from twoview.estimators import pretrained as pretrained_mod
 from twoview.estimators.checkpoints import read_checkpoint
 from twoview.estimators.pretrained import (
     METADATA_KEY,
@@ -98,7 +98,7 @@ def test_export_round_trip(tmp_path: Path, save_checkpoint) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = tmp_path / "out" / "tiny.ckpt"
     digest = proc.stdout.strip().rsplit("sha256 ", 1)[1]
-    assert digest == pretrained_mod._sha256(out)
+    assert digest == file_sha256(out)
     ckpt = torch.load(out, map_location="cpu", weights_only=True)
     assert set(ckpt) == {"state_dict", "hyper_parameters", METADATA_KEY}
     assert ckpt[METADATA_KEY]["seed"] == 3 and ckpt[METADATA_KEY]["commit"] == "a" * 40

@@ -160,8 +160,8 @@ class RenderedTwoView(Dataset):
             except TypeError as err:
                 raise UsageError(f"hardness: {err}") from err
         self.hardness = None if hardness is None or hardness.neutral else hardness
-        if self.hardness is not None and self.rotation_deg is None \
-                and self.hardness.distance_ratio != Hardness().distance_ratio:
+        self._distance_ratio = (self.hardness or Hardness()).distance_ratio
+        if self.rotation_deg is None and self._distance_ratio != Hardness().distance_ratio:
             raise UsageError("hardness.distance_ratio needs the orbit cameras (rotation_deg)")
 
     def __len__(self) -> int:
@@ -191,9 +191,8 @@ class RenderedTwoView(Dataset):
                 hardness_rng = self.hardness_rng(index)
             scene = add_box_copies(harden_faces(scene, hard, hardness_rng), hard, hardness_rng)
         if self.rotation_deg is not None:
-            ratio = Hardness().distance_ratio if hard is None else hard.distance_ratio
-            K0, K1, T0, T1 = sample_orbit_cameras(rng, scene, self.image_size,
-                                                  self.rotation_deg, distance_ratio=ratio)
+            K0, K1, T0, T1 = sample_orbit_cameras(rng, scene, self.image_size, self.rotation_deg,
+                                                  distance_ratio=self._distance_ratio)
         else:
             K0, K1, T0, T1 = sample_cameras(rng, self.image_size, self.max_rotation_deg,
                                             self.baseline)

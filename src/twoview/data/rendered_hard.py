@@ -28,7 +28,7 @@ them, stay exact; the photometric effects act on the image only.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
@@ -114,7 +114,7 @@ class Hardness:
         return self == Hardness()
 
     def as_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return asdict(self)
 
 
 def _uniform(rng: np.random.Generator, r: Sequence[float]) -> float:
@@ -136,10 +136,12 @@ def harden_faces(scene: Scene, hardness: Hardness, rng: np.random.Generator) -> 
     return replace(scene, gain=gain, period=period if periodic.any() else scene.period)
 
 
-def _concat(scene: Scene, origin, axis_u, axis_v, extent, texture, density, offset, gain
-            ) -> Scene:
-    period = None if scene.period is None else np.concatenate(
-        [scene.period, np.zeros(len(origin))])
+def _concat(scene: Scene, origin, axis_u, axis_v, extent, texture, density, offset, gain,
+            period=None) -> Scene:
+    """``scene`` with the given faces appended (``period``: theirs, default untiled)."""
+    if scene.period is not None:
+        added = np.zeros(len(origin)) if period is None else period
+        period = np.concatenate([scene.period, added])
     return Scene(np.concatenate([scene.origin, origin]), np.concatenate([scene.axis_u, axis_u]),
                  np.concatenate([scene.axis_v, axis_v]), np.concatenate([scene.extent, extent]),
                  np.concatenate([scene.texture, texture]),
@@ -171,9 +173,8 @@ def add_box_copies(scene: Scene, hardness: Hardness, rng: np.random.Generator) -
             continue
         scene = _concat(scene, scene.origin[box] + shift, scene.axis_u[box], scene.axis_v[box],
                         scene.extent[box], scene.texture[box], scene.density[box],
-                        scene.offset[box], scene.gain[box])
-        if scene.period is not None:
-            scene.period[-5:] = scene.period[box]
+                        scene.offset[box], scene.gain[box],
+                        None if scene.period is None else scene.period[box])
     return scene
 
 

@@ -16,7 +16,6 @@ prints its registry entry.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from importlib import resources
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+from twoview.data.match_cache_build import file_sha256
 from twoview.errors import UsageError
 
 __all__ = ["PREFIX", "PRETRAINED", "PretrainedHead", "pretrained_for_matcher",
@@ -52,14 +52,6 @@ PRETRAINED: dict[str, PretrainedHead] = {
 }
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def pretrained_path(name: str) -> Path:
     """The verified file of the shipped head ``name``.
 
@@ -75,7 +67,7 @@ def pretrained_path(name: str) -> Path:
     if not path.is_file():
         raise UsageError(f"{PREFIX}{name}: the shipped file {path} is missing; reinstall "
                          "twoview (pip install -e .)")
-    found = _sha256(path)
+    found = file_sha256(path)
     if found != entry.sha256:
         raise UsageError(f"{PREFIX}{name}: {path} has sha256 {found[:12]}..., not the pinned "
                          f"{entry.sha256[:12]}...; reinstall twoview")
