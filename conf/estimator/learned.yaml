@@ -20,5 +20,7 @@ inlier_threshold: 0.5
 polish_iterations: 10
 polish_kernel_px: 1.0
 # keep the start's pose where it beats the learned one on all matches by the MSAC score
-# truncated at guard_px pixels (null: off)
-guard_px: null
+# truncated at guard_px pixels (null: off). 2 px, chosen on validation with real matcher
+# output: 140 rendered_lg_hard val pairs (ALIKED + LightGlue), where it recovers the start's
+# level, and 300 synthetic_hard val pairs, where it is neutral (docs/sweeps/learned_guard.md)
+guard_px: 2.0

@@ -175,7 +175,7 @@ def test_the_learned_estimator_needs_a_geometry_head() -> None:
 def test_settings_report_the_knobs_of_the_pipeline_that_runs() -> None:
     est = build("learned", head=_head(), start="guided", schedule=["ihls", "pose"])
     assert est.settings() == {"start": "guided", "schedule": ["ihls", "pose"],
-                              "polish_iterations": 10, "guard_px": None}
+                              "polish_iterations": 10, "guard_px": 2.0}
     assert build("learned", head=_head(), start=PoseLibStart(threshold_px=3.0)
                  ).settings()["start"] == "PoseLibStart"
 
@@ -224,7 +224,7 @@ def test_the_guard_keeps_the_better_of_the_start_and_the_learned_pose(batch: dic
     hard = collate_pairs([ds[i] for i in range(6)])
     head = _head()
     start = build("learned", head=head, schedule=[]).estimate_batch(hard)
-    plain = build("learned", head=head).estimate_batch(hard)
+    plain = build("learned", head=head, guard_px=None).estimate_batch(hard)
     guarded = build("learned", head=head, guard_px=2.0).estimate_batch(hard)
     x0, x1, _, mask, K0, K1 = _f64(hard)
     picked_start = 0

@@ -84,7 +84,7 @@ class LearnedEstimator(HeadEstimator):
         device: str | torch.device = "cpu", start: str | nn.Module = "poselib",
         schedule: Sequence[str] = DEFAULT_SCHEDULE, inlier_threshold: float = 0.5,
         polish_iterations: int = 10, polish_kernel_px: float | None = 1.0,
-        guard_px: float | None = None,
+        guard_px: float | None = 2.0,
     ) -> None:
         if (ckpt is None) == (head is None):
             raise UsageError("learned: pass exactly one of head=module or ckpt=PATH")
