@@ -216,8 +216,8 @@ def test_tiny_caches_of_the_preset_and_the_benchmark_check(tmp_path: Path, stub_
         MatchCacheDataset(root, hardness=not hard, name="b")
 
 
-@pytest.mark.parametrize("experiment", ["rendered_lg_hard_ihls", "rendered_lg_hard_dfe",
-                                        "rendered_lg_hard_gradransac"])
+@pytest.mark.parametrize("experiment", [f"rendered_{m}_hard_{h}" for m in ("lg", "sift")
+                                        for h in ("ihls", "dfe", "gradransac")])
 def test_hard_experiments_compose_and_refuse_a_plain_cache(experiment: str,
                                                            stub_match_cache: Path) -> None:
     from hydra.core.global_hydra import GlobalHydra
@@ -226,10 +226,12 @@ def test_hard_experiments_compose_and_refuse_a_plain_cache(experiment: str,
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("train", [f"experiment={experiment}",
                                 f"data.match_cache_dir={stub_match_cache}"])
-    assert cfg.final_eval.benchmarks == ["rendered_lg_hard"] and cfg.data.val.num_pairs == 200
+    bench = experiment.rsplit("_", 1)[0]
+    assert cfg.final_eval.benchmarks == [bench] and cfg.data.val.num_pairs == 200
+    assert cfg.benchmark.name == bench
     module = instantiate(cfg.module)
     assert tuple(module.head.tau_schema) == tuple(
         MatchCacheDataset(stub_match_cache / "train").tau_schema)
     with pytest.raises(UsageError, match="rendered without a hardness, benchmark "
-                                         "rendered_lg_hard needs them with"):
+                                         f"{bench} needs them with"):
         MatchCacheDataset(**{k: v for k, v in cfg.benchmark.dataset.items() if k != "_target_"})
