@@ -22,6 +22,8 @@ Usage:
     python benchmarks/inlier_oracle.py --cache DIR/test --estimators poselib,learned --ckpt CKPT
     python benchmarks/inlier_oracle.py --eval "benchmark=pairs data.root=DIR matcher=sift" \
         --epipolar-px 2 --estimators poselib
+    python benchmarks/inlier_oracle.py --cache DIR/test --estimators poselib \
+        --set poselib.threshold_px=1
     python benchmarks/inlier_oracle.py --quick   # 8 synthetic pairs, classic rows: a smoke run
 """
 
@@ -33,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from ihls import resolve_device, write_json
@@ -59,6 +62,25 @@ def inliers_only(pair: dict[str, Any], epipolar_px: float | None = None) -> dict
         raise ValueError(f"pair {pair.get('pair_id', '?')}: no is_inlier labels, no oracle "
                          "(give --epipolar-px to label by the GT pose)")
     return {**pair, "mask": pair["mask"].bool() & pair["is_inlier"].bool()}
+
+
+def parse_overrides(items: list[str], names: list[str]) -> dict[str, dict[str, Any]]:
+    """``["poselib.threshold_px=1"]`` -> ``{"poselib": {"threshold_px": 1}}`` (values read
+    as YAML), for rows in ``names`` only.
+
+    Raises:
+        ValueError: for an item without ``NAME.KEY=VALUE`` or a NAME that is not a row.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        target, sep, value = item.partition("=")
+        name, dot, key = target.partition(".")
+        if not (sep and dot and key):
+            raise ValueError(f"--set {item!r}: expected NAME.KEY=VALUE")
+        if name not in names:
+            raise ValueError(f"--set {item!r}: {name!r} is not one of --estimators")
+        out.setdefault(name, {})[key] = yaml.safe_load(value)
+    return out
 
 
 def load_pairs(args: argparse.Namespace) -> tuple[str, list[dict[str, Any]]]:
@@ -89,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--num-pairs", type=int, default=500)
     ap.add_argument("--estimators", default="magsac_px,poselib",
                     help="comma-separated conf/estimator configs")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
+                    help="override a row's config, e.g. poselib.threshold_px=1 (repeatable)")
     ap.add_argument("--ckpt", default=None, help="checkpoint of the learned row")
     ap.add_argument("--device", default="cpu", help="device of the learned row (cpu, cuda)")
     ap.add_argument("--batch-size", type=int, default=32)
@@ -99,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     names = [n for n in args.estimators.split(",") if n]
     if "learned" in names and args.ckpt is None:
         ap.error("the learned row needs --ckpt")
+    try:
+        overrides = parse_overrides(args.set, names)
+    except ValueError as err:
+        ap.error(str(err))
     torch.set_num_threads(1)
     benchmark, pairs = load_pairs(args)
     try:
@@ -111,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = estimator_config(name)
         if name == "learned":
             cfg.ckpt, cfg.device = args.ckpt, args.device
+        for key, value in overrides.get(name, {}).items():
+            if key not in cfg:
+                ap.error(f"--set {name}.{key}: conf/estimator/{name}.yaml has no key '{key}'")
+            cfg[key] = value
         est = build_estimator(cfg)
         for label, items in (("all matches", pairs), ("true inliers only", oracle)):
             res = evaluate(est, items, batch_size=args.batch_size, progress=False,
@@ -130,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
           + (f" (Sampson distance to the GT pose < {args.epipolar_px:g} px)"
              if args.epipolar_px is not None else ""))
     record = {"benchmark": benchmark, "num_pairs": len(pairs), "ckpt": args.ckpt,
-              "epipolar_px": args.epipolar_px,
+              "epipolar_px": args.epipolar_px, "overrides": overrides,
               "median_inlier_share": float(torch.tensor(inlier_share).median()),
               "command": " ".join(["python", "benchmarks/inlier_oracle.py",
                                    *(sys.argv[1:] if argv is None else argv)]),

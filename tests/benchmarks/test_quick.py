@@ -194,3 +194,17 @@ def test_inlier_oracle_on_an_image_benchmark_of_eval(tmp_path):
     report = json.loads(out.read_text())
     assert report["epipolar_px"] == 2.0 and 0.3 < report["median_inlier_share"] < 1.0
     assert [r["n_pairs"] for r in report["rows"]["true inliers only"]] == [2]
+
+
+def test_inlier_oracle_set_overrides_a_rows_config(monkeypatch, tmp_path):
+    mod = _oracle_module(monkeypatch)
+    assert mod.parse_overrides(["poselib.threshold_px=1", "poselib.seed=3"], ["poselib"]) == {
+        "poselib": {"threshold_px": 1, "seed": 3}}
+    with pytest.raises(ValueError, match="'ransac' is not one of --estimators"):
+        mod.parse_overrides(["ransac.threshold_px=1"], ["poselib"])
+    with pytest.raises(ValueError, match="expected NAME.KEY=VALUE"):
+        mod.parse_overrides(["threshold_px=1"], ["poselib"])
+    with pytest.raises(SystemExit):  # a key the row's config lacks
+        mod.main(["--quick", "--estimators", "poselib", "--set", "poselib.thresh=1",
+                  "--out", str(tmp_path / "x.json")])
+    assert not (tmp_path / "x.json").exists()
