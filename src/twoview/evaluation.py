@@ -111,13 +111,16 @@ class BenchmarkResult:
         """Number of pairs with a non-finite pose error."""
         return int(np.count_nonzero(~np.isfinite(self.errors)))
 
-    def failure_counts(self) -> dict[str, int]:
-        """How many flagged failures gave each ``failure`` text (kind and reason)."""
-        counts: dict[str, int] = {}
+    def failure_kinds(self) -> dict[str, tuple[int, str]]:
+        """Per failure kind (the ``failure`` text before its first ``": "``), how many
+        flagged failures had it and the first one's full text."""
+        kinds: dict[str, tuple[int, str]] = {}
         for p in self.per_pair:
             if p.get("failure"):
-                counts[p["failure"]] = counts.get(p["failure"], 0) + 1
-        return counts
+                kind = p["failure"].split(": ", 1)[0]
+                count, example = kinds.get(kind, (0, p["failure"]))
+                kinds[kind] = (count + 1, example)
+        return kinds
 
     @property
     def ms_per_pair(self) -> float:

@@ -303,9 +303,9 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
             results.append(result)
     print("\n" + format_table(results))
     for result in results:
-        for reason, count in result.failure_counts().items():
+        for kind, (count, example) in result.failure_kinds().items():
             print(f"{result.benchmark}/{result.estimator}: {count} of {result.n_pairs} "
-                  f"pairs failed with {reason}")
+                  f"pairs failed with {kind}" + (f" (e.g. {example})" if example != kind else ""))
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(format_table(results, markdown=True) + "\n")
     return results

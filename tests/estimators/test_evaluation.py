@@ -56,8 +56,8 @@ def test_evaluate_counts_failures(tiny):
     assert math.isinf(res.median_error)
     d = res.to_json_dict()
     assert d["median_error"] is None and d["per_pair"][0]["err_R"] is None
-    assert d["per_pair"][0]["failure"] == "on purpose" and res.failure_counts() == {
-        "on purpose": 3}
+    assert d["per_pair"][0]["failure"] == "on purpose" and res.failure_kinds() == {
+        "on purpose": (3, "on purpose")}
 
 
 class FailsInOpenCV(Estimator):
@@ -71,12 +71,13 @@ class FailsInOpenCV(Estimator):
 
 def test_a_flagged_failure_keeps_its_kind_and_reason_through_json(tiny, tmp_path):
     res = evaluate(FailsInOpenCV(), tiny, max_pairs=2, progress=False)
-    (reason,) = res.failure_counts()
+    ((kind, (count, reason)),) = res.failure_kinds().items()
+    assert kind == "cv2.error" and count == 2
     assert reason.startswith("cv2.error: ") and "solvePoly" in reason
     back = BenchmarkResult.from_json_dict(json.loads(json.dumps(res.to_json_dict())))
-    assert back.failure_counts() == {reason: 2}
+    assert back.failure_kinds() == {kind: (2, reason)}
     ok = evaluate(build("lsq"), tiny, max_pairs=2, progress=False)
-    assert ok.failure_counts() == {} and "failure" not in ok.to_json_dict()["per_pair"][0]
+    assert ok.failure_kinds() == {} and "failure" not in ok.to_json_dict()["per_pair"][0]
 
 
 def test_evaluate_rejects_empty(tiny):
@@ -161,3 +162,10 @@ def test_ihls_close_to_magsac_on_synthetic_easy():
     results = [evaluate(build(n), ds, max_pairs=100, progress=False) for n in ("magsac", "ihls")]
     print("\n" + format_table(results))
     assert results[1].auc[5] >= results[0].auc[5] - 0.05
+
+
+def test_failures_group_by_kind_whatever_their_counts(tiny):
+    res = evaluate(AlwaysFails(), tiny, max_pairs=3, progress=False)
+    for p, n in zip(res.per_pair, (4, 0, 4), strict=True):
+        p["failure"] = f"too_few_matches: {n} < 5 matches"
+    assert res.failure_kinds() == {"too_few_matches": (3, "too_few_matches: 4 < 5 matches")}
