@@ -237,3 +237,13 @@ def test_the_guard_keeps_the_better_of_the_start_and_the_learned_pose(batch: dic
         assert g0.info["kept_start"] == (costs[0] < costs[1])
         assert _msac(g0, K0[i], K1[i], x0[i], x1[i], mask[i], 2.0) <= min(costs) + 1e-9
     assert picked_start >= 1  # the untrained head loses somewhere: the guard acted
+
+
+def test_a_pair_with_too_few_matches_fails_with_its_count(batch: dict) -> None:
+    few = {**batch, "mask": batch["mask"].clone()}
+    few["mask"][1] = False
+    few["mask"][1, :5] = True  # pair 1 keeps 5 matches, under the head's 8
+    results = build("learned", head=_head()).estimate_batch(few)
+    assert results[0].success and results[2].success and not results[1].success
+    assert results[1].info["kind"] == "too_few_matches"
+    assert results[1].info["reason"] == "5 < 8 matches"

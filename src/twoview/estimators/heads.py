@@ -152,8 +152,11 @@ class HeadEstimator(Estimator):
             n = int(mask[i].sum())
             info = {k: v[i].item() for k, v in diag.items()}
             if n < self.min_matches or not bool(finite[i]):
-                reason = "too_few_matches" if n < self.min_matches else "non_finite_output"
-                results.append(self._fail(reason, f"{reason} (n={n})", **info))
+                if n < self.min_matches:
+                    kind, why = "too_few_matches", f"{n} < {self.min_matches} matches"
+                else:
+                    kind, why = "non_finite_output", f"a non-finite pose from {n} matches"
+                results.append(self._fail(kind, why, **info))
                 continue
             results.append(EstimatorResult(
                 R=R[i].cpu().numpy(), t=t[i].cpu().numpy(), F=F[i].cpu().numpy(),
@@ -189,7 +192,7 @@ class HeadEstimator(Estimator):
         x0 = torch.as_tensor(batch["x0"])
         mask = torch.as_tensor(batch.get("mask", torch.ones(x0.shape[:2], dtype=torch.bool)))
         if x0.shape[1] < self.min_matches:
-            results = [self._fail("too_few_matches", f"{x0.shape[1]} matches")
+            results = [self._fail("too_few_matches", f"{x0.shape[1]} < {self.min_matches} matches")
                        for _ in range(x0.shape[0])]
         else:
             try:
