@@ -38,7 +38,10 @@ def test_every_shipped_head_loads_with_its_matchers_schema_and_metadata(name: st
     est = build("learned", ckpt=f"pretrained:{name}")
     assert isinstance(est.head, GeometryHead)
     entry = PRETRAINED[name]
-    assert est.head.tau_schema == lightglue_tau_schema(entry.matcher.split("_")[0])
+    own, foreign = ((SIFTMatcher.tau_schema, lightglue_tau_schema("aliked"))
+                    if entry.matcher == "sift" else
+                    (lightglue_tau_schema(entry.matcher.split("_")[0]), SIFTMatcher.tau_schema))
+    assert est.head.tau_schema == own
     meta = read_checkpoint(path)[METADATA_KEY]
     assert meta["name"] == name and meta["matcher"] == entry.matcher
     assert meta["command"].startswith("python train.py")
@@ -46,11 +49,13 @@ def test_every_shipped_head_loads_with_its_matchers_schema_and_metadata(name: st
     assert meta["monitor"] == "val/auc@5" and 0.0 < meta["validation_score"] <= 1.0
     # a head refuses the tau of another matcher by its schema
     with pytest.raises(ValueError, match="schema"):
-        check_tau_schema(est.head.tau_schema, SIFTMatcher.tau_schema)
+        check_tau_schema(est.head.tau_schema, foreign)
 
 
 def test_pretrained_for_matcher() -> None:
     assert pretrained_for_matcher("aliked_lightglue") == "pretrained:aliked_lightglue"
+    assert pretrained_for_matcher("sift") == "pretrained:sift"
+    assert pretrained_for_matcher("disk_lightglue") is None
     assert pretrained_for_matcher("no_such_matcher") is None
 
 

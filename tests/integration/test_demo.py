@@ -57,7 +57,7 @@ def test_demo_rejects_bad_arguments() -> None:
     with pytest.raises(SystemExit, match="unknown estimator"):
         demo.main(["--estimator", "nope"])
     with pytest.raises(SystemExit, match="learned needs --ckpt"):
-        demo.main(["--estimator", "learned"])  # SIFT: no shipped head, needs a checkpoint
+        demo.main(["--matcher", "disk_lightglue", "--estimator", "learned"])  # no shipped head
     with pytest.raises(SystemExit, match="unknown matcher"):
         demo.main(["--matcher", "superpoint"])
     with pytest.raises(SystemExit, match="--K0"):
@@ -106,10 +106,20 @@ def test_demo_lightglue_on_given_images(tmp_path: Path, estimator: str,
 
 def test_demo_learned_without_a_shipped_head_needs_a_checkpoint() -> None:
     with pytest.raises(SystemExit, match="^demo: learned needs --ckpt .*no head ships for "
-                                         "matcher sift$"):
-        demo.main(["--matcher", "sift", "--estimator", "learned"])
+                                         "matcher disk_lightglue$"):
+        demo.main(["--matcher", "disk_lightglue", "--estimator", "learned"])
     with pytest.raises(SystemExit, match="^demo: unknown estimator 'lerned'"):
-        demo.main(["--matcher", "sift", "--estimator", "lerned"])
+        demo.main(["--matcher", "disk_lightglue", "--estimator", "lerned"])
+
+
+def test_demo_learned_with_sift_runs_the_shipped_sift_head(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "result.json"
+    assert demo.main(["--estimator", "learned", "--out", str(out)]) == 0
+    assert "the shipped head pretrained:sift" in capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert res["estimator"] == "learned" and res["matcher"] == "sift"
+    assert res["err_R"] < 1.0 and res["err_t"] < 3.0
 
 
 def test_demo_runs_a_trained_head_and_refuses_a_foreign_tau_schema(

@@ -49,6 +49,10 @@ PRETRAINED: dict[str, PretrainedHead] = {
         file="aliked_lightglue.ckpt",
         sha256="431d479e387a586c74a5a517c73350dd0d403a3158cdd00c74ec0bae2141db42",
         matcher="aliked_lightglue"),
+    "sift": PretrainedHead(
+        file="sift.ckpt",
+        sha256="97c745eadd2371d55249007c3c2c2b2a56ce8048f31aefd314d90b26550432cc",
+        matcher="sift"),
 }
 
 
