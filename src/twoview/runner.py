@@ -305,7 +305,8 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     for result in results:
         for kind, (count, example) in result.failure_kinds().items():
             print(f"{result.benchmark}/{result.estimator}: {count} of {result.n_pairs} "
-                  f"pairs failed with {kind}" + (f" (e.g. {example})" if example != kind else ""))
+                  f"pairs failed with {kind}"
+                  + (f" (e.g. {example.split(': ', 1)[1]})" if example != kind else ""))
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(format_table(results, markdown=True) + "\n")
     return results
