@@ -41,6 +41,7 @@ from hydra.utils import instantiate
 from ihls import resolve_device, write_json
 
 from twoview.data import MatchCacheDataset, SyntheticTwoView
+from twoview.errors import UsageError
 from twoview.evaluation import BenchmarkResult, evaluate, format_table
 from twoview.metrics import gt_sampson_px
 from twoview.runner import build_estimator, config_dir, estimator_config
@@ -136,13 +137,12 @@ def main(argv: list[str] | None = None) -> int:
 
     results: dict[str, list[BenchmarkResult]] = {"all matches": [], "true inliers only": []}
     for name in names:
-        cfg = estimator_config(name)
+        try:
+            cfg = estimator_config(name, overrides.get(name))
+        except UsageError as err:
+            ap.error(f"--set: {err}")
         if name == "learned":
             cfg.ckpt, cfg.device = args.ckpt, args.device
-        for key, value in overrides.get(name, {}).items():
-            if key not in cfg:
-                ap.error(f"--set {name}.{key}: conf/estimator/{name}.yaml has no key '{key}'")
-            cfg[key] = value
         est = build_estimator(cfg)
         for label, items in (("all matches", pairs), ("true inliers only", oracle)):
             res = evaluate(est, items, batch_size=args.batch_size, progress=False,

@@ -209,10 +209,16 @@ def _group_cfg(group: str, name: str) -> DictConfig:
     return OmegaConf.load(path)
 
 
-def estimator_config(name: str) -> DictConfig:
-    """conf/estimator/<name>.yaml, the settings eval.py uses (a :class:`UsageError` for an
-    unknown name); :func:`build_estimator` builds it."""
-    return _group_cfg("estimator", name)
+def estimator_config(name: str, overrides: Mapping[str, Any] | None = None) -> DictConfig:
+    """conf/estimator/<name>.yaml, the settings eval.py uses, with ``overrides`` set (a
+    :class:`UsageError` for an unknown name or a key the file lacks);
+    :func:`build_estimator` builds it."""
+    cfg = _group_cfg("estimator", name)
+    for key, value in (overrides or {}).items():
+        if key not in cfg:
+            raise UsageError(f"conf/estimator/{name}.yaml has no key '{key}'")
+        cfg[key] = value
+    return cfg
 
 
 def _benchmark_cfg(name: str, context: DictConfig | None = None) -> DictConfig:
@@ -277,14 +283,9 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     """
     configs = {}
     for entry in estimators:
-        cfg = _group_cfg("estimator", str(entry).split("@")[0])
         row = checkpoints.get(entry)
         overrides = row if isinstance(row, Mapping) else {"ckpt": row} if row else {}
-        for key, value in overrides.items():
-            if key not in cfg:
-                raise UsageError(f"checkpoints.{entry}: conf/estimator/"
-                                 f"{str(entry).split('@')[0]}.yaml has no key '{key}'")
-            cfg[key] = value
+        cfg = estimator_config(str(entry).split("@")[0], overrides)
         configs[str(entry)] = (cfg, bool(overrides.get("ckpt")))
     results = []
     progress = context is None or bool(context.get("progress", True))

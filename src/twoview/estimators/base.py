@@ -176,7 +176,7 @@ class Estimator:
         """Run :meth:`_estimate`, turning expected failures into ``success=False``."""
         n = x0.shape[0]
         if n < self.min_matches:
-            return self._fail("too_few_matches", f"{n} < {self.min_matches} matches", n=n)
+            return self._too_few(n)
         arrays = (x0, x1, K0, K1) if tau is None else (x0, x1, K0, K1, tau)
         if not all(np.isfinite(a).all() for a in arrays):
             return self._fail("non_finite_input", "non-finite input")
@@ -199,6 +199,10 @@ class Estimator:
             log.warning("estimator %r: %s (%s); counted as a failure, further %s "
                         "failures are not logged", self.name, kind, message, kind)
         return EstimatorResult.failure(message, kind=kind, **info)
+
+    def _too_few(self, n: int, **info: Any) -> EstimatorResult:
+        """The failure of a pair with ``n`` matches, under ``min_matches``."""
+        return self._fail("too_few_matches", f"{n} < {self.min_matches} matches", n=n, **info)
 
     def _estimate(
         self, x0: np.ndarray, x1: np.ndarray, K0: np.ndarray, K1: np.ndarray,

@@ -151,12 +151,12 @@ class HeadEstimator(Estimator):
         for i in range(x0.shape[0]):
             n = int(mask[i].sum())
             info = {k: v[i].item() for k, v in diag.items()}
-            if n < self.min_matches or not bool(finite[i]):
-                if n < self.min_matches:
-                    kind, why = "too_few_matches", f"{n} < {self.min_matches} matches"
-                else:
-                    kind, why = "non_finite_output", f"a non-finite pose from {n} matches"
-                results.append(self._fail(kind, why, **info))
+            if n < self.min_matches:
+                results.append(self._too_few(n, **info))
+                continue
+            if not bool(finite[i]):
+                results.append(self._fail("non_finite_output",
+                                          f"a non-finite pose from {n} matches", **info))
                 continue
             results.append(EstimatorResult(
                 R=R[i].cpu().numpy(), t=t[i].cpu().numpy(), F=F[i].cpu().numpy(),
@@ -192,8 +192,7 @@ class HeadEstimator(Estimator):
         x0 = torch.as_tensor(batch["x0"])
         mask = torch.as_tensor(batch.get("mask", torch.ones(x0.shape[:2], dtype=torch.bool)))
         if x0.shape[1] < self.min_matches:
-            results = [self._fail("too_few_matches", f"{x0.shape[1]} < {self.min_matches} matches")
-                       for _ in range(x0.shape[0])]
+            results = [self._too_few(x0.shape[1]) for _ in range(x0.shape[0])]
         else:
             try:
                 results = self._run(
