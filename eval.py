@@ -6,7 +6,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from twoview.runner import evaluate_benchmark, one_line_errors
+from twoview.errors import one_line_errors
+from twoview.runner import evaluate_benchmark
 
 CONF = Path(__file__).resolve().parent / "conf"
 

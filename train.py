@@ -3,7 +3,8 @@
 import hydra
 from omegaconf import DictConfig
 
-from twoview.runner import one_line_errors, train
+from twoview.errors import one_line_errors
+from twoview.runner import train
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")

@@ -20,7 +20,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from twoview.data.match_cache_build import build_match_cache
-from twoview.runner import UsageError, one_line_errors
+from twoview.errors import UsageError, one_line_errors
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -9,8 +9,7 @@ import os
 import platform
 import subprocess
 import sys
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -19,10 +18,9 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from twoview import wandb_offline
-from twoview.errors import UsageError
+from twoview.errors import UsageError, first_line, usage_error_of
 from twoview.estimators import Estimator, requires_checkpoint
 from twoview.evaluation import evaluate, evaluate_interleaved, format_table
 
@@ -313,66 +311,16 @@ def compare(benchmarks: Any, estimators: Any, checkpoints: dict[str, str],
     return results
 
 
-def _usage_error(err: BaseException) -> BaseException | None:
-    """The usage error (a :class:`UsageError` or a FileNotFoundError) that ``err`` is or was
-    raised from, e.g. under Hydra's InstantiationException; None for a bug."""
-    cause: BaseException | None = err
-    for _ in range(32):  # a __cause__ chain is short; never loop on a cyclic one
-        if cause is None or isinstance(cause, UsageError | FileNotFoundError):
-            return cause
-        cause = cause.__cause__
-    return None
-
-
-def _message(err: BaseException) -> str:
-    """The first line of ``err``; for a data-loader worker's copy ("Caught X in DataLoader
-    worker ...", its traceback, "X: message"), the message of the last."""
-    lines = str(err).strip().splitlines() or [type(err).__name__]
-    if not lines[0].startswith("Caught "):
-        return lines[0]
-    kind = type(err)
-    for name in (f"{kind.__module__}.{kind.__qualname__}", kind.__name__):
-        if lines[-1].startswith(f"{name}: "):
-            return lines[-1][len(name) + 2:]
-    return lines[-1]
-
-
-@contextmanager
-def one_line_errors(prog: str) -> Iterator[None]:
-    """Usage errors become a one-line exit message of ``prog``; a bug keeps its traceback.
-
-    One line for a :func:`_usage_error` (a :class:`UsageError` or a missing file, also when
-    raised in a constructor Hydra instantiates or in a data-loader worker) and for a
-    required (``???``) setting left unset. Every other exception propagates unchanged, a
-    ValueError or RuntimeError from deep code included. HYDRA_FULL_ERROR=1 keeps the
-    traceback of usage errors too.
-    """
-    try:
-        yield
-    except Exception as err:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        if isinstance(err, MissingMandatoryValue | InterpolationToMissingValueError):
-            reason = str(err).splitlines()[0]
-            sys.exit(f"{prog}: a required setting is missing ({reason}); set it on the "
-                     "command line, e.g. data.root=PATH data.index=PATH (see data/README.md)")
-        usage = _usage_error(err)
-        if usage is None:
-            raise
-        hint = "" if isinstance(usage, UsageError) else " (HYDRA_FULL_ERROR=1 for the traceback)"
-        sys.exit(f"{prog}: {_message(usage)}{hint}")
-
-
 def _instantiate(cfg: DictConfig) -> Any:
     """``instantiate(cfg)``, a usage error in a constructor raised as a plain
     :class:`UsageError` instead of Hydra's wrapped error; any other error as it is."""
     try:
         return instantiate(cfg)
     except Exception as err:
-        usage = _usage_error(err)
+        usage = usage_error_of(err)
         if usage is None or (usage is err and isinstance(err, UsageError)):
             raise
-        raise UsageError(_message(usage)) from err
+        raise UsageError(first_line(usage)) from err
 
 
 def build_estimator(cfg: DictConfig) -> Estimator:

@@ -13,11 +13,12 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from twoview.errors import UsageError, one_line_errors
 from twoview.estimators import build
 from twoview.estimators.checkpoints import head_from_checkpoint, head_state_dict, read_checkpoint
 from twoview.lit import GeometryHeadModule
 from twoview.models import GeometryHead
-from twoview.runner import UsageError, build_estimator, one_line_errors
+from twoview.runner import build_estimator
 
 ROOT = Path(__file__).resolve().parents[2]
 HEAD = {

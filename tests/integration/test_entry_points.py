@@ -143,7 +143,8 @@ def test_ddp_sim_fit_counts_each_val_pair_once(tmp_path: Path) -> None:
 
 def test_compare_rows_of_one_config_with_their_own_overrides(tmp_path: Path) -> None:
     """``NAME@LABEL`` rows: the same config with other settings, on the same pairs."""
-    from twoview.runner import UsageError, compare
+    from twoview.errors import UsageError
+    from twoview.runner import compare
 
     results = compare(["synthetic_hard"], ["ihls", "ihls@wide"],
                       {"ihls@wide": {"magsac_threshold_px": 3.0}}, 2, tmp_path)

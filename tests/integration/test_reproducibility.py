@@ -12,7 +12,8 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from twoview.runner import UsageError, pin_threads
+from twoview.errors import UsageError
+from twoview.runner import pin_threads
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,9 +13,10 @@ from hydra.errors import InstantiationException
 from omegaconf import OmegaConf
 
 from twoview import errors, runner
+from twoview.errors import UsageError, one_line_errors
 from twoview.estimators import build
 from twoview.estimators.opencv import MagsacPxEstimator
-from twoview.runner import UsageError, build_estimator, one_line_errors
+from twoview.runner import build_estimator
 
 ROOT = Path(__file__).resolve().parents[2]
 
