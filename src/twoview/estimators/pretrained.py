@@ -47,7 +47,7 @@ class PretrainedHead:
 PRETRAINED: dict[str, PretrainedHead] = {
     "aliked_lightglue": PretrainedHead(
         file="aliked_lightglue.ckpt",
-        sha256="431d479e387a586c74a5a517c73350dd0d403a3158cdd00c74ec0bae2141db42",
+        sha256="3d02c9646780c4eccd99fb119ebbac477bf75db3a9464f960f99b0600d9b6e0e",
         matcher="aliked_lightglue"),
     "sift": PretrainedHead(
         file="sift.ckpt",
