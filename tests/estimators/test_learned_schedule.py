@@ -239,11 +239,38 @@ def test_the_guard_keeps_the_better_of_the_start_and_the_learned_pose(batch: dic
     assert picked_start >= 1  # the untrained head loses somewhere: the guard acted
 
 
+def _keep(batch: dict, pair: int, n: int) -> dict:
+    out = {**batch, "mask": batch["mask"].clone()}
+    out["mask"][pair] = False
+    out["mask"][pair, :n] = True
+    return out
+
+
+def test_a_pair_too_short_for_the_fits_gets_the_starts_pose(batch: dict) -> None:
+    head = _head()
+    short = _keep(batch, 1, 6)  # pair 1 keeps 6 matches: PoseLib's start runs, the fits can't
+    results = build("learned", head=head).estimate_batch(short)
+    start = build("learned", head=head, schedule=[], guard_px=None).estimate_batch(short)
+    full = build("learned", head=head).estimate_batch(batch)
+    assert all(r.success for r in results)
+    assert results[1].info["start_only"] and not results[0].info["start_only"]
+    np.testing.assert_allclose(results[1].R, start[1].R, atol=1e-12)
+    np.testing.assert_allclose(results[1].t, start[1].t, atol=1e-12)
+    for i in (0, 2):  # the other pairs of the batch are untouched
+        np.testing.assert_allclose(results[i].R, full[i].R, atol=1e-9)
+    n = 6
+    alone = build("learned", head=head)(short["x0"][1][:n], short["x1"][1][:n],
+                                        short["K0"][1], short["K1"][1], short["tau"][1][:n])
+    assert alone.success and alone.info["start_only"]
+    np.testing.assert_allclose(alone.R, start[1].R, atol=1e-9)
+
+
 def test_a_pair_with_too_few_matches_fails_with_its_count(batch: dict) -> None:
-    few = {**batch, "mask": batch["mask"].clone()}
-    few["mask"][1] = False
-    few["mask"][1, :5] = True  # pair 1 keeps 5 matches, under the head's 8
-    results = build("learned", head=_head()).estimate_batch(few)
+    results = build("learned", head=_head()).estimate_batch(_keep(batch, 1, 4))
     assert results[0].success and results[2].success and not results[1].success
     assert results[1].info["kind"] == "too_few_matches"
-    assert results[1].info["reason"] == "5 < 8 matches"
+    assert results[1].info["reason"] == "4 < 5 matches"
+    paper = build("learned", head=_head(), start="eight_point", schedule=["ihls"])
+    result = paper.estimate_batch(_keep(batch, 1, 6))[1]  # no start pose to fall back on
+    assert not result.success and result.info["kind"] == "too_few_matches"
+    assert result.info["reason"] == "6 < 8 matches and no pose from the start"

@@ -82,6 +82,9 @@ class HeadEstimator(Estimator):
 
     chunk_pairs = 4
     min_matches = 8
+    fit_matches = 8
+    """The fewest valid matches the head's own fits take; chunks are at least this wide.
+    A subclass with a lower ``min_matches`` serves its shorter pairs another way."""
 
     def __init__(self, head: nn.Module, inlier_threshold: float = 0.5) -> None:
         if not 0 <= float(inlier_threshold) < 1:
@@ -121,7 +124,7 @@ class HeadEstimator(Estimator):
         results: list[EstimatorResult | None] = [None] * len(order)
         for first in range(0, len(order), self.chunk_pairs):
             rows = torch.tensor(order[first:first + self.chunk_pairs])
-            n = max(int(counts[rows].max()), self.min_matches)
+            n = int(counts[rows].max())
             cols = torch.argsort((~mask[rows]).to(torch.int8), dim=1, stable=True)[:, :n]
             schema = tau_schema
             if isinstance(tau_schema, list) and not all(isinstance(c, str) for c in tau_schema):
@@ -130,8 +133,12 @@ class HeadEstimator(Estimator):
             def take(t: Tensor, r: Tensor = rows, c: Tensor = cols) -> Tensor:
                 return torch.take_along_dim(t[r], c.view(*c.shape, *([1] * (t.ndim - 2))), 1)
 
-            chunk = self._run_chunk(take(x0), take(x1), take(tau), take(mask), K0[rows],
-                                    K1[rows], schema)
+            parts = [take(a) for a in (x0, x1, tau, mask)]
+            if n < self.fit_matches:  # padded to the fits' width; padding is masked out
+                pad = self.fit_matches - n
+                parts = [torch.cat([a, a.new_zeros(a.shape[0], pad, *a.shape[2:])], 1)
+                         for a in parts]
+            chunk = self._run_chunk(*parts, K0[rows], K1[rows], schema)
             for i, res in zip(rows.tolist(), chunk, strict=True):
                 results[i] = res
         return results  # type: ignore[return-value]
@@ -153,6 +160,10 @@ class HeadEstimator(Estimator):
             info = {k: v[i].item() for k, v in diag.items()}
             if n < self.min_matches:
                 results.append(self._too_few(n, **info))
+                continue
+            if n < self.fit_matches and not info.get("start_only", False):
+                results.append(self._fail("too_few_matches", f"{n} < {self.fit_matches} "
+                                          "matches and no pose from the start", n=n, **info))
                 continue
             if not bool(finite[i]):
                 results.append(self._fail("non_finite_output",
@@ -182,7 +193,8 @@ class HeadEstimator(Estimator):
                 where the items name their tau channels.
 
         Returns:
-            B results; pairs with fewer than 8 valid matches or a non-finite pose fail. A
+            B results; pairs with fewer than ``min_matches`` valid matches or a non-finite
+            pose fail (so do pairs under ``fit_matches`` that the subclass cannot serve). A
             ``LinAlgError`` in the batched run falls back to per-pair calls.
 
         Raises:

@@ -20,8 +20,11 @@ pixels, squared and truncated at ``guard_px``, summed over the valid matches) th
 search itself maximises. It reads no weight, so weights learned on another outlier model
 cannot make a pose win that the matches do not support.
 
-Fixed inside (not knobs): pairs run :attr:`~HeadEstimator.chunk_pairs` at a time; fewer
-than 8 valid matches is a failure; the cheirality vote falls back to all valid matches
+A pair with 5 to 7 valid matches, too few for the head's fits, gets the start's pose where
+the start found one (``info["start_only"]``) and fails otherwise, as a pair under 5 does.
+
+Fixed inside (not knobs): pairs run :attr:`~HeadEstimator.chunk_pairs` at a time; the
+cheirality vote falls back to all valid matches
 where fewer than 5 weights exceed ``inlier_threshold``; the polish's damping is
 :func:`~twoview.geometry.refine_pose`'s default.
 """
@@ -78,6 +81,7 @@ class LearnedEstimator(HeadEstimator):
 
     name = "learned"
     reported = ("start", "schedule", "polish_iterations", "guard_px")
+    min_matches = 5
 
     def __init__(
         self, head: nn.Module | None = None, *, ckpt: str | Path | None = None,
@@ -170,6 +174,12 @@ class LearnedEstimator(HeadEstimator):
             R = torch.where(keep_start[:, None, None], fit.R.to(R.dtype), R)
             t = torch.where(keep_start[:, None], fit.t.to(t.dtype), t)
             info["kept_start"] = keep_start
+        if fit.R is not None:
+            start_only = fit.has_pose & (frame.mask.sum(-1) < self.fit_matches)
+            R = torch.where(start_only[:, None, None], fit.R.to(R.dtype), R)
+            t = torch.where(start_only[:, None], fit.t.to(t.dtype), t)
+            finite = finite | start_only
+            info["start_only"] = start_only
         return R, t, gamma, finite, info
 
     def _msac(self, R: Tensor, t: Tensor, frame: Any) -> Tensor:
