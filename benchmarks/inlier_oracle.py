@@ -8,7 +8,10 @@ matches can beat by much where the labels are geometric (a match cache's labels 
 depth: transfer error >= 3 px): what an estimator gains there bounds what a learned
 weighting could add on top of it. The synthetic benchmarks also label as outliers some
 matches that lie on their epipolar line (harmless to the pose), so there the oracle loses
-information and bounds nothing. Prints both tables and the gain per row; writes JSON.
+information and bounds nothing. ``--far-px PX`` adds a third run that removes only the far
+outliers (Sampson distance to the GT pose >= PX): where it gains as much as the oracle, the
+headroom lies in outliers a correct pose's residuals reject, not in near-epipolar ones.
+Prints the tables and the gain per row; writes JSON.
 
 The pairs are the first ``--num-pairs`` of a synthetic benchmark (``--benchmark``), of a
 match cache (``--cache DIR``, e.g. ``<data.match_cache_dir>/test`` for ``rendered_lg``), or
@@ -24,6 +27,7 @@ Usage:
         --epipolar-px 2 --estimators poselib
     python benchmarks/inlier_oracle.py --cache DIR/test --estimators poselib \
         --set poselib.threshold_px=1
+    python benchmarks/inlier_oracle.py --cache DIR/val --estimators poselib --far-px 2
     python benchmarks/inlier_oracle.py --quick   # 8 synthetic pairs, classic rows: a smoke run
 """
 
@@ -63,6 +67,20 @@ def inliers_only(pair: dict[str, Any], epipolar_px: float | None = None) -> dict
         raise ValueError(f"pair {pair.get('pair_id', '?')}: no is_inlier labels, no oracle "
                          "(give --epipolar-px to label by the GT pose)")
     return {**pair, "mask": pair["mask"].bool() & pair["is_inlier"].bool()}
+
+
+def far_outliers_removed(pair: dict[str, Any], far_px: float) -> dict[str, Any]:
+    """The pair with its mask cut to its ``is_inlier`` matches plus the outliers within
+    ``far_px`` (Sampson distance, pixels) of the GT epipolar geometry.
+
+    Raises:
+        ValueError: when the pair has no ``is_inlier`` labels.
+    """
+    if "is_inlier" not in pair:
+        raise ValueError(f"pair {pair.get('pair_id', '?')}: no is_inlier labels, --far-px "
+                         "needs them")
+    near = inliers_only(pair, far_px)["mask"]
+    return {**pair, "mask": pair["mask"].bool() & (pair["is_inlier"].bool() | near)}
 
 
 def parse_overrides(items: list[str], names: list[str]) -> dict[str, dict[str, Any]]:
@@ -109,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="an image benchmark instead, as eval.py overrides (quoted)")
     ap.add_argument("--epipolar-px", type=float, default=None,
                     help="label true inliers by their Sampson distance (px) to the GT pose")
+    ap.add_argument("--far-px", type=float, default=None,
+                    help="also run with only the outliers beyond this Sampson distance (px) "
+                         "to the GT pose removed")
     ap.add_argument("--num-pairs", type=int, default=500)
     ap.add_argument("--estimators", default="magsac_px,poselib",
                     help="comma-separated conf/estimator configs")
@@ -130,12 +151,16 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(err))
     torch.set_num_threads(1)
     benchmark, pairs = load_pairs(args)
+    runs = {"all matches": pairs}
     try:
-        oracle = [inliers_only(p, args.epipolar_px) for p in pairs]
+        oracle = runs["true inliers only"] = [inliers_only(p, args.epipolar_px) for p in pairs]
+        if args.far_px is not None:
+            far = f"outliers beyond {args.far_px:g} px removed"
+            runs[far] = [far_outliers_removed(p, args.far_px) for p in pairs]
     except ValueError as err:
         ap.error(str(err))
 
-    results: dict[str, list[BenchmarkResult]] = {"all matches": [], "true inliers only": []}
+    results: dict[str, list[BenchmarkResult]] = {label: [] for label in runs}
     for name in names:
         try:
             cfg = estimator_config(name, overrides.get(name))
@@ -144,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         if name == "learned":
             cfg.ckpt, cfg.device = args.ckpt, args.device
         est = build_estimator(cfg)
-        for label, items in (("all matches", pairs), ("true inliers only", oracle)):
+        for label, items in runs.items():
             res = evaluate(est, items, batch_size=args.batch_size, progress=False,
                            benchmark=f"{benchmark} ({label})")
             res.estimator = name
@@ -156,6 +181,12 @@ def main(argv: list[str] | None = None) -> int:
              for r, o in zip(results["all matches"], results["true inliers only"], strict=True)}
     for name, gain in gains.items():
         print(f"AUC@5 gain with the true inliers only, {name}: {gain:+.2f}")
+    far_gains = {}
+    if args.far_px is not None:
+        far_gains = {r.estimator: 100 * (f.auc[5] - r.auc[5])
+                     for r, f in zip(results["all matches"], results[far], strict=True)}
+        for name, gain in far_gains.items():
+            print(f"AUC@5 gain with the {far}, {name}: {gain:+.2f}")
     inlier_share = [float(o["mask"].sum()) / max(float(p["mask"].sum()), 1.0)
                     for p, o in zip(pairs, oracle, strict=True)]
     print(f"median share of true inliers: {100 * float(torch.tensor(inlier_share).median()):.1f}%"
@@ -168,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
                                    *(sys.argv[1:] if argv is None else argv)]),
               "rows": {label: [{**r.to_json_dict(), "per_pair": None} for r in rows]
                        for label, rows in results.items()},
-              "auc5_gain": gains}
+              "auc5_gain": gains, "far_px": args.far_px, "auc5_gain_far": far_gains}
     write_json(args.out, record)
     return 0
 

@@ -208,3 +208,21 @@ def test_inlier_oracle_set_overrides_a_rows_config(monkeypatch, tmp_path):
         mod.main(["--quick", "--estimators", "poselib", "--set", "poselib.thresh=1",
                   "--out", str(tmp_path / "x.json")])
     assert not (tmp_path / "x.json").exists()
+
+
+def test_inlier_oracle_far_px_removes_only_the_far_outliers(monkeypatch):
+    mod = _oracle_module(monkeypatch)
+    K = torch.tensor([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
+    T = torch.eye(4)
+    T[0, 3] = 1.0  # pure x-translation: epipolar lines are the rows y = const
+    x0 = torch.tensor([[10.0, 10], [20, 20], [30, 30], [40, 40], [5, 5]])
+    x1 = x0 + torch.tensor([[5.0, 0], [3, 0.5], [4, 6], [2, 0], [1, 0]])
+    pair = {"x0": x0, "x1": x1, "K0": K, "K1": K, "T_0to1": T, "pair_id": "p",
+            "mask": torch.tensor([True, True, True, True, False]),
+            "is_inlier": torch.tensor([True, False, False, False, True])}
+    # match 1 is 0.5 px off its epipolar line (kept), match 2 is 6 px off (removed), match 3
+    # lies on its line (kept), match 4 is padding (stays out)
+    assert mod.far_outliers_removed(pair, 2.0)["mask"].tolist() == [True, True, False, True,
+                                                                      False]
+    with pytest.raises(ValueError, match="pair p: no is_inlier labels, --far-px needs them"):
+        mod.far_outliers_removed({k: v for k, v in pair.items() if k != "is_inlier"}, 2.0)
