@@ -27,7 +27,7 @@ ROWS = ("ransac", "magsac", "dfe", "gradransac", "ihls", "ihls_e2e")
 TWINS = {"ransac": "synthetic_ransac", "magsac": "synthetic_magsac", "dfe": "synthetic_dfe",
          "gradransac": "synthetic_gradransac", "ihls": None, "ihls_e2e": "rendered_end2end"}
 NEEDS_DATA = ("megadepth_", "scannet_")
-NEEDS_CACHE = "rendered_lg_"
+NEEDS_CACHE = ("rendered_lg_", "rendered_sift_hard_", "rendered_disk_hard_")
 """Experiments on a built match cache: composed here on the tiny stub cache."""
 
 
