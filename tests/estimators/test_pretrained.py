@@ -69,7 +69,7 @@ def test_a_file_that_is_not_the_pinned_one_is_refused(monkeypatch, tmp_path: Pat
     entry = PRETRAINED["aliked_lightglue"]
     monkeypatch.setitem(PRETRAINED, "aliked_lightglue",
                         dataclasses.replace(entry, sha256="0" * 64))
-    with pytest.raises(UsageError, match=r"has sha256 3d02c9646780\.\.\., not the pinned "
+    with pytest.raises(UsageError, match=r"has sha256 ecf5fdf50482\.\.\., not the pinned "
                                          r"000000000000\.\.\.; reinstall"):
         resolve_checkpoint("pretrained:aliked_lightglue")
     monkeypatch.setitem(PRETRAINED, "gone", dataclasses.replace(entry, file="gone.ckpt"))

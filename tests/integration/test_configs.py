@@ -62,9 +62,10 @@ def test_train_groups_compose(trainer: str, logger: str) -> None:
 
 @pytest.mark.parametrize("experiment", _options("experiment"))
 def test_experiments_compose(experiment: str, request: pytest.FixtureRequest) -> None:
-    # the rendered_lg_* experiments read their tau schema from a built cache: the stub one
+    # the match-cache experiments read their tau schema from a built cache: the stub one
     cache = ([f"data.match_cache_dir={request.getfixturevalue('stub_match_cache')}"]
-             if experiment.startswith("rendered_lg_") else [])
+             if experiment.startswith(("rendered_lg_", "rendered_sift_hard_",
+                                       "rendered_disk_hard_")) else [])
     cfg = _compose("train", [f"experiment={experiment}", *cache])
     assert cfg.hydra.runtime.choices.experiment == experiment
     module = OmegaConf.to_container(cfg.module, resolve=True)

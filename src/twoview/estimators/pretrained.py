@@ -47,7 +47,7 @@ class PretrainedHead:
 PRETRAINED: dict[str, PretrainedHead] = {
     "aliked_lightglue": PretrainedHead(
         file="aliked_lightglue.ckpt",
-        sha256="3d02c9646780c4eccd99fb119ebbac477bf75db3a9464f960f99b0600d9b6e0e",
+        sha256="ecf5fdf504823b720198e25c7e4a91e74453e644306a459defcb1d0d49e00655",
         matcher="aliked_lightglue"),
     "sift": PretrainedHead(
         file="sift.ckpt",
