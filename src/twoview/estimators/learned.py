@@ -24,9 +24,9 @@ A pair with 5 to 7 valid matches, too few for the head's fits, gets the start's 
 the start found one (``info["start_only"]``) and fails otherwise, as a pair under 5 does.
 
 Fixed inside (not knobs): pairs run :attr:`~HeadEstimator.chunk_pairs` at a time; the
-cheirality vote falls back to all valid matches
-where fewer than 5 weights exceed ``inlier_threshold``; the polish's damping is
-:func:`~twoview.geometry.refine_pose`'s default.
+cheirality vote falls back to all valid matches where fewer than 5 weights exceed
+``inlier_threshold``; the polish's damping is :func:`~twoview.geometry.refine_pose`'s
+default.
 """
 
 from __future__ import annotations
