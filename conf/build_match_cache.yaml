@@ -25,3 +25,5 @@ num_gt: 1024
 inlier_px: 3.0
 depth_tol: 0.01
 progress: true
+# processes matching shards in parallel, one torch thread each (1: this process alone)
+workers: 1

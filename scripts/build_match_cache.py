@@ -3,7 +3,7 @@
 
 Usage (Hydra overrides; conf/build_match_cache.yaml):
     python scripts/build_match_cache.py matcher=aliked_lightglue data=rendered_photo \
-        split=test num_pairs=300 [out_dir=DIR] [shard_size=20]
+        split=test num_pairs=300 [out_dir=DIR] [shard_size=20] [workers=2]
 
 Resumable: rerun the same command after a kill (finished shards are kept), or with a larger
 ``num_pairs`` to extend the cache. A folder built with another configuration is refused.
@@ -49,7 +49,7 @@ def build(cfg: DictConfig) -> dict:
                                  num_pairs=int(cfg.num_pairs), shard_size=int(cfg.shard_size),
                                  num_gt=int(cfg.num_gt), inlier_px=float(cfg.inlier_px),
                                  depth_tol=float(cfg.depth_tol), commit=_commit(),
-                                 progress=bool(cfg.progress))
+                                 progress=bool(cfg.progress), workers=int(cfg.workers))
     secs = sum(s["match_time_s"] for s in manifest["shards"])
     pairs = sum(s["stop"] - s["start"] for s in manifest["shards"])
     print(f"match cache {cfg.out_dir}: {pairs} pairs in {len(manifest['shards'])} shards; "

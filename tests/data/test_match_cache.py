@@ -157,3 +157,27 @@ def test_rendered_photo_textures_are_disjoint() -> None:
     train, val, test = (set(conf[s]["textures"]) for s in ("train", "val", "test"))
     assert train == val and not train & test and len(test) >= 4
     assert json.dumps(conf["test"]["image_size"]) == "[480, 640]"
+
+
+def test_parallel_workers_build_the_same_cache(rendered: RenderedTwoView, built: Path,
+                                               stub_matcher: type, tmp_path: Path) -> None:
+    root = tmp_path / "parallel"
+    manifest = build_match_cache(root, rendered, stub_matcher(rendered), CONFIG, shard_size=1,
+                                 num_gt=64, progress=False, workers=2)
+    assert [(s["start"], s["stop"]) for s in manifest["shards"]] == [(i, i + 1) for i in range(4)]
+    assert read_manifest(root)["shards"] == manifest["shards"]
+    assert manifest["tau_schema"] == list(stub_matcher.schema)
+    serial, parallel = MatchCacheDataset(built), MatchCacheDataset(root)
+    assert len(parallel) == len(serial) == 4
+    for i in range(4):  # tau is the stub's random draw per call; the matches and labels agree
+        a, b = serial[i], parallel[i]
+        assert a["pair_id"] == b["pair_id"]
+        for key in ("x0", "x1", "is_inlier", "x0_gt", "K0", "T_0to1"):
+            assert torch.equal(torch.as_tensor(a[key]), torch.as_tensor(b[key])), key
+
+
+def test_workers_must_be_positive(rendered: RenderedTwoView, stub_matcher: type,
+                                  tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="workers"):
+        build_match_cache(tmp_path / "c", rendered, stub_matcher(rendered), CONFIG,
+                          progress=False, workers=0)

@@ -14,7 +14,8 @@ The manifest records the identity ``config`` (the matcher's and the dataset's co
 given by the caller, plus the labelling settings), the matcher's ``tau_schema``, the code
 commit and, per finished shard, its range and sha256. Building is resumable: a shard listed
 in the manifest with a matching checksum is kept, anything else is (re)built; shards and the
-manifest are written atomically, so a kill loses at most the shard in progress. A folder
+manifest are written atomically, so a kill loses at most the shards in progress (one per
+worker: ``workers`` processes may match shards in parallel). A folder
 built with another ``config`` is refused (one-line ``ValueError``), so configurations never
 mix; ``num_pairs`` may grow between runs (pairs are deterministic in their index).
 
@@ -33,6 +34,8 @@ import hashlib
 import json
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -155,11 +158,42 @@ def _write_shard(path: Path, records: list[dict[str, np.ndarray]], pair_ids: lis
     _atomic_write(path, write)
 
 
+def _build_shard(root: Path, data: Any, matcher: Any, labels: dict[str, Any], a: int, b: int,
+                 on_pair: Any = None) -> tuple[dict[str, Any], list[str] | None]:
+    """Match pairs ``[a, b)`` into their shard file; returns its manifest entry and schema."""
+    records, ids, schemas = [], [], set()
+    for i in range(a, b):
+        item = data[i]
+        rec, schema = _match_pair(item, matcher, labels)
+        schemas.add(schema)
+        records.append(rec)
+        ids.append(str(item.get("pair_id", i)))
+        if on_pair is not None:
+            on_pair(1)
+    if len(schemas) > 1:
+        raise UsageError(f"matcher tau schema changed within pairs {a}..{b - 1}: "
+                         f"{sorted(map(str, schemas))}")
+    name = f"shard_{a:06d}_{b:06d}.npz"
+    _write_shard(root / name, records, ids)
+    schema = schemas.pop()
+    return ({"file": name, "start": a, "stop": b, "sha256": file_sha256(root / name),
+             "match_time_s": float(sum(r["match_time_s"] for r in records))},
+            None if schema is None else list(schema))
+
+
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def _build_shard_in_worker(a: int, b: int) -> tuple[dict[str, Any], list[str] | None]:
+    state = _WORKER_STATE
+    return _build_shard(state["root"], state["data"], state["matcher"], state["labels"], a, b)
+
+
 def build_match_cache(
     out_dir: str | Path, dataset: Any, matcher: Any, config: dict[str, Any],
     num_pairs: int | None = None, shard_size: int = 20, num_gt: int = 1024,
     inlier_px: float = 3.0, depth_tol: float = 1e-2, commit: str | None = None,
-    progress: bool = True,
+    progress: bool = True, workers: int = 1,
 ) -> dict[str, Any]:
     """Match the first ``num_pairs`` pairs of ``dataset`` into the cache at ``out_dir``.
 
@@ -178,6 +212,8 @@ def build_match_cache(
         depth_tol: relative depth tolerance of the occlusion checks.
         commit: the code commit, recorded in the manifest.
         progress: show a progress bar.
+        workers: processes matching shards in parallel (forked, one torch thread each; 1:
+            in this process, with its threads).
 
     Returns:
         The manifest written.
@@ -186,9 +222,9 @@ def build_match_cache(
         ValueError: a different configuration in ``out_dir``, or bad sizes.
     """
     n = len(dataset) if num_pairs is None else int(num_pairs)
-    if n < 1 or n > len(dataset) or int(shard_size) < 1:
-        raise UsageError(f"num_pairs must lie in [1, {len(dataset)}] and shard_size >= 1, got "
-                         f"{num_pairs}, {shard_size}")
+    if n < 1 or n > len(dataset) or int(shard_size) < 1 or int(workers) < 1:
+        raise UsageError(f"num_pairs must lie in [1, {len(dataset)}] and shard_size, workers "
+                         f">= 1, got {num_pairs}, {shard_size}, {workers}")
     root = Path(out_dir).expanduser()
     root.mkdir(parents=True, exist_ok=True)
     labels = {"inlier_px": float(inlier_px), "depth_tol": float(depth_tol),
@@ -214,27 +250,31 @@ def build_match_cache(
     data = WithGTMatches(dataset, num=int(num_gt), depth_tol=float(depth_tol))
     bar = tqdm(total=sum(b - a for a, b in todo), desc=f"match cache {root.name}", unit="pair",
                disable=not progress)
-    for a, b in todo:
-        records, ids = [], []
-        for i in range(a, b):
-            item = data[i]
-            rec, schema = _match_pair(item, matcher, labels)
-            if manifest["tau_schema"] is not None and schema is not None \
-                    and list(schema) != manifest["tau_schema"]:
-                raise UsageError(f"matcher tau schema {list(schema)} differs from the cache's "
+
+    def finish(shard: dict[str, Any], schema: list[str] | None) -> None:
+        if schema is not None:
+            if manifest["tau_schema"] is not None and schema != manifest["tau_schema"]:
+                raise UsageError(f"matcher tau schema {schema} differs from the cache's "
                                  f"{manifest['tau_schema']}")
-            manifest["tau_schema"] = None if schema is None else list(schema)
-            records.append(rec)
-            ids.append(str(item.get("pair_id", i)))
-            bar.update(1)
-        name = f"shard_{a:06d}_{b:06d}.npz"
-        _write_shard(root / name, records, ids)
-        manifest["shards"].append({"file": name, "start": a, "stop": b,
-                                   "sha256": file_sha256(root / name),
-                                   "match_time_s": float(sum(r["match_time_s"]
-                                                             for r in records))})
+            manifest["tau_schema"] = schema
+        manifest["shards"].append(shard)
         manifest["shards"].sort(key=lambda s: s["start"])
         _save_manifest(root, manifest)
+
+    if int(workers) <= 1 or len(todo) <= 1:
+        for a, b in todo:
+            finish(*_build_shard(root, data, matcher, labels, a, b, bar.update))
+    else:
+        # fork, so the matcher and the dataset reach the workers without pickling (torch
+        # resets its thread pool in a forked child, as for DataLoader workers)
+        _WORKER_STATE.update(root=root, data=data, matcher=matcher, labels=labels)
+        with ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("fork"),
+                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            jobs = {pool.submit(_build_shard_in_worker, a, b): b - a for a, b in todo}
+            for job in as_completed(jobs):
+                finish(*job.result())
+                bar.update(jobs[job])
+        _WORKER_STATE.clear()
     bar.close()
     _save_manifest(root, manifest)
     return manifest
