@@ -296,8 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.ckpt = shipped
         print(f"estimator learned: the shipped head {shipped} (--ckpt to use another)")
     if args.estimator in trained and not args.ckpt:
-        sys.exit(f"demo: {args.estimator} needs --ckpt (a checkpoint or pretrained:NAME); no "
-                 f"head ships for matcher {args.matcher}")
+        why = (f"; no head ships for matcher {args.matcher}" if args.estimator == "learned"
+               else "")
+        sys.exit(f"demo: {args.estimator} needs --ckpt (a checkpoint, or pretrained:NAME for "
+                 f"learned){why}")
     if args.estimator not in (trained if args.ckpt else estimators):
         sys.exit(f"demo: unknown estimator {args.estimator!r}; choose from "
                  f"{', '.join(estimators)}, or {', '.join(trained)} with --ckpt")

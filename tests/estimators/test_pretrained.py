@@ -55,7 +55,7 @@ def test_every_shipped_head_loads_with_its_matchers_schema_and_metadata(name: st
 def test_pretrained_for_matcher() -> None:
     assert pretrained_for_matcher("aliked_lightglue") == "pretrained:aliked_lightglue"
     assert pretrained_for_matcher("sift") == "pretrained:sift"
-    assert pretrained_for_matcher("disk_lightglue") is None
+    assert pretrained_for_matcher("disk_lightglue") == "pretrained:disk_lightglue"
     assert pretrained_for_matcher("no_such_matcher") is None
 
 

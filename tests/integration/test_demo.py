@@ -12,6 +12,7 @@ import torch
 
 from twoview import demo
 from twoview.estimators import ESTIMATORS
+from twoview.estimators.pretrained import PRETRAINED
 from twoview.models.matchers.pretrained import INSTALL, WEIGHTS, weights_dir
 
 try:
@@ -56,8 +57,9 @@ def test_demo_motorcycle(tmp_path: Path, estimator: str, capsys: pytest.CaptureF
 def test_demo_rejects_bad_arguments() -> None:
     with pytest.raises(SystemExit, match="unknown estimator"):
         demo.main(["--estimator", "nope"])
-    with pytest.raises(SystemExit, match="learned needs --ckpt"):
-        demo.main(["--matcher", "disk_lightglue", "--estimator", "learned"])  # no shipped head
+    with pytest.raises(SystemExit, match=r"^demo: dfe needs --ckpt \(a checkpoint, or "
+                                         r"pretrained:NAME for learned\)$"):
+        demo.main(["--matcher", "disk_lightglue", "--estimator", "dfe"])
     with pytest.raises(SystemExit, match="unknown matcher"):
         demo.main(["--matcher", "superpoint"])
     with pytest.raises(SystemExit, match="--K0"):
@@ -104,7 +106,9 @@ def test_demo_lightglue_on_given_images(tmp_path: Path, estimator: str,
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_demo_learned_without_a_shipped_head_needs_a_checkpoint() -> None:
+def test_demo_learned_without_a_shipped_head_needs_a_checkpoint(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delitem(PRETRAINED, "disk_lightglue")
     with pytest.raises(SystemExit, match="^demo: learned needs --ckpt .*no head ships for "
                                          "matcher disk_lightglue$"):
         demo.main(["--matcher", "disk_lightglue", "--estimator", "learned"])

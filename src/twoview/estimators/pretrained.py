@@ -49,6 +49,10 @@ PRETRAINED: dict[str, PretrainedHead] = {
         file="aliked_lightglue.ckpt",
         sha256="ecf5fdf504823b720198e25c7e4a91e74453e644306a459defcb1d0d49e00655",
         matcher="aliked_lightglue"),
+    "disk_lightglue": PretrainedHead(
+        file="disk_lightglue.ckpt",
+        sha256="086fa78a574e31d6517e3265258d0fb73e93e1f7a754d0f73f271ea02ba08cd0",
+        matcher="disk_lightglue"),
     "sift": PretrainedHead(
         file="sift.ckpt",
         sha256="97c745eadd2371d55249007c3c2c2b2a56ce8048f31aefd314d90b26550432cc",
