@@ -80,11 +80,13 @@ def test_estimator_names_come_from_the_registry(monkeypatch: pytest.MonkeyPatch)
 
 
 @pytest.mark.skipif(not HAVE_WEIGHTS, reason=f"LightGlue weights missing: {INSTALL}")
-@pytest.mark.parametrize("estimator", ["magsac_px", "learned"])
-def test_demo_lightglue_on_given_images(tmp_path: Path, estimator: str,
+@pytest.mark.parametrize(("matcher", "estimator"), [
+    ("aliked_lightglue", "magsac_px"), ("aliked_lightglue", "learned"),
+    pytest.param("disk_lightglue", "learned", marks=pytest.mark.slow)])
+def test_demo_lightglue_on_given_images(tmp_path: Path, matcher: str, estimator: str,
                                         capsys: pytest.CaptureFixture) -> None:
-    """--image0/--image1 with --K0/--K1: a small copy of the Motorcycle pair, ALIKED + LG;
-    ``--estimator learned`` without --ckpt runs the matcher's shipped head."""
+    """--image0/--image1 with --K0/--K1: a small copy of the Motorcycle pair, matched by a
+    LightGlue matcher; ``--estimator learned`` without --ckpt runs its shipped head."""
     left, right, K0, K1 = demo.motorcycle_pair(colour=True)
     paths = []
     for name, im in (("l.png", left), ("r.png", right)):
@@ -94,14 +96,14 @@ def test_demo_lightglue_on_given_images(tmp_path: Path, estimator: str,
     intr = [f"{K[0, 0] / 2},{K[1, 1] / 2},{(K[0, 2] + 0.5) / 2 - 0.5},{(K[1, 2] + 0.5) / 2 - 0.5}"
             for K in (K0, K1)]
     png, out = tmp_path / "m.png", tmp_path / "result.json"
-    assert demo.main(["--matcher", "aliked_lightglue", "--estimator", estimator,
+    assert demo.main(["--matcher", matcher, "--estimator", estimator,
                       "--max-keypoints", "512", "--image0", str(paths[0]), "--image1",
                       str(paths[1]), "--K0", intr[0], "--K1", intr[1], "--rectified",
                       "--png", str(png), "--out", str(out)]) == 0
-    shipped = "the shipped head pretrained:aliked_lightglue" in capsys.readouterr().out
+    shipped = f"the shipped head pretrained:{matcher}" in capsys.readouterr().out
     assert shipped == (estimator == "learned")
     res = json.loads(out.read_text())
-    assert res["matcher"] == "aliked_lightglue" and res["n_matches"] > 200
+    assert res["matcher"] == matcher and res["n_matches"] > 200
     assert res["err_R"] < 1.0 and res["err_t"] < 3.0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
