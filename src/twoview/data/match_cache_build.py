@@ -161,21 +161,20 @@ def _write_shard(path: Path, records: list[dict[str, np.ndarray]], pair_ids: lis
 def _build_shard(root: Path, data: Any, matcher: Any, labels: dict[str, Any], a: int, b: int,
                  on_pair: Any = None) -> tuple[dict[str, Any], list[str] | None]:
     """Match pairs ``[a, b)`` into their shard file; returns its manifest entry and schema."""
-    records, ids, schemas = [], [], set()
+    records, ids, schema = [], [], None
     for i in range(a, b):
         item = data[i]
-        rec, schema = _match_pair(item, matcher, labels)
-        schemas.add(schema)
+        rec, pair_schema = _match_pair(item, matcher, labels)
+        if records and pair_schema != schema:
+            raise UsageError(f"matcher tau schema {pair_schema} of pair {i} differs from "
+                             f"{schema} of pair {a}")
+        schema = pair_schema
         records.append(rec)
         ids.append(str(item.get("pair_id", i)))
         if on_pair is not None:
             on_pair(1)
-    if len(schemas) > 1:
-        raise UsageError(f"matcher tau schema changed within pairs {a}..{b - 1}: "
-                         f"{sorted(map(str, schemas))}")
     name = f"shard_{a:06d}_{b:06d}.npz"
     _write_shard(root / name, records, ids)
-    schema = schemas.pop()
     return ({"file": name, "start": a, "stop": b, "sha256": file_sha256(root / name),
              "match_time_s": float(sum(r["match_time_s"] for r in records))},
             None if schema is None else list(schema))
@@ -268,13 +267,15 @@ def build_match_cache(
         # fork, so the matcher and the dataset reach the workers without pickling (torch
         # resets its thread pool in a forked child, as for DataLoader workers)
         _WORKER_STATE.update(root=root, data=data, matcher=matcher, labels=labels)
-        with ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("fork"),
-                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            jobs = {pool.submit(_build_shard_in_worker, a, b): b - a for a, b in todo}
-            for job in as_completed(jobs):
-                finish(*job.result())
-                bar.update(jobs[job])
-        _WORKER_STATE.clear()
+        try:
+            with ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("fork"),
+                                     initializer=torch.set_num_threads, initargs=(1,)) as pool:
+                jobs = {pool.submit(_build_shard_in_worker, a, b): b - a for a, b in todo}
+                for job in as_completed(jobs):
+                    finish(*job.result())
+                    bar.update(jobs[job])
+        finally:
+            _WORKER_STATE.clear()
     bar.close()
     _save_manifest(root, manifest)
     return manifest
