@@ -8,6 +8,7 @@ from twoview.models.frame import HeadFrame, StartFit
 from twoview.models.guided_start import GuidedStart
 from twoview.models.head import INIT_CHANNELS, REF_CHANNELS, GeometryHead
 from twoview.models.poselib_start import PoseLibStart
+from twoview.models.set_attention import InducedSetAttention
 from twoview.models.solver import IHLSSolver
 from twoview.models.start import STARTS, EightPointStart, build_start
 from twoview.models.weightnet import ContextNorm, MaskedBatchNorm1d, Packing, WeightNet
@@ -22,6 +23,7 @@ __all__ = [
     "GuidedStart",
     "HeadFrame",
     "IHLSSolver",
+    "InducedSetAttention",
     "MaskedBatchNorm1d",
     "Packing",
     "PoseLibStart",

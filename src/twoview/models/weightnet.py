@@ -9,13 +9,14 @@ dropped once at the input, never enters a layer, and the output weight there is 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from twoview.errors import UsageError
+from twoview.models.packing import Packing, check_rows
+from twoview.models.set_attention import InducedSetAttention
 
 __all__ = ["ContextNorm", "MaskedBatchNorm1d", "Packing", "WeightNet"]
 
@@ -28,64 +29,6 @@ def _check_feature_mask(x: Tensor, mask: Tensor) -> None:
     if not isinstance(mask, Tensor) or mask.shape != x.shape[:2]:
         shape = tuple(mask.shape) if isinstance(mask, Tensor) else type(mask).__name__
         raise ValueError(f"mask: expected shape ({x.shape[0]}, {x.shape[1]}), got {shape}")
-
-
-def _check_rows(x: Tensor, packing: Packing) -> None:
-    """Guard (K, C) packed rows against their packing."""
-    if not isinstance(x, Tensor) or x.ndim != 2 or x.shape[0] != packing.index.shape[0]:
-        shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-        raise ValueError(f"x: expected shape ({packing.index.shape[0]}, C), got {shape}")
-
-
-@dataclass(frozen=True)
-class Packing:
-    """The valid points of a padded (B, N) batch as K packed rows, in row-major order.
-
-    The weight nets run on the packed (K, C) rows only: every point-wise layer is one matrix
-    product over the K valid points, batch statistics are plain BatchNorm statistics over the
-    rows, and per-pair statistics are segment sums over ``pair``. Padding is dropped once on
-    the way in (:meth:`pack`) and zero-filled once on the way out (:meth:`unpack`).
-
-    Attributes:
-        index: (K,) int64 flat indices b * N + n of the valid points.
-        pair: (K,) int64 pair b of each row (non-decreasing).
-        count: (B, 1) int64 valid points per pair, at least 1 (an empty pair has no rows).
-        shape: (B, N).
-    """
-
-    index: Tensor
-    pair: Tensor
-    count: Tensor
-    shape: tuple[int, int]
-
-    @classmethod
-    def from_mask(cls, mask: Tensor) -> Packing:
-        """Packing of a (B, N) bool (or 0/1) mask, True at valid points."""
-        if not isinstance(mask, Tensor) or mask.ndim != 2:
-            shape = tuple(mask.shape) if isinstance(mask, Tensor) else type(mask).__name__
-            raise ValueError(f"mask: expected shape (B, N), got {shape}")
-        m = mask != 0
-        b, n = m.shape
-        index = m.reshape(-1).nonzero().squeeze(1)
-        count = m.sum(-1, keepdim=True).clamp_min(1)
-        return cls(index, torch.div(index, n, rounding_mode="floor"), count, (b, n))
-
-    def pack(self, x: Tensor) -> Tensor:
-        """(B, N, C) -> (K, C) valid rows (values at padding never enter)."""
-        b, n = self.shape
-        if x.ndim != 3 or x.shape[:2] != (b, n):
-            raise ValueError(f"x: expected shape ({b}, {n}, C), got {tuple(x.shape)}")
-        return x.reshape(b * n, x.shape[-1]).index_select(0, self.index)
-
-    def unpack(self, y: Tensor) -> Tensor:
-        """(K,) -> (B, N), 0 at padding."""
-        b, n = self.shape
-        return y.new_zeros(b * n).index_copy(0, self.index, y).reshape(b, n)
-
-    def pair_mean(self, x: Tensor) -> Tensor:
-        """(K, C) -> (B, C) mean of the rows of each pair."""
-        sums = x.new_zeros(self.shape[0], x.shape[1]).index_add(0, self.pair, x)
-        return sums / self.count.to(x.dtype)
 
 
 class _ContextNormFn(torch.autograd.Function):
@@ -145,7 +88,7 @@ class ContextNorm(nn.Module):
         Returns:
             (K, C) normalised rows.
         """
-        _check_rows(x, packing)
+        check_rows(x, packing)
         return _ContextNormFn.apply(x, packing, self.eps)
 
     def extra_repr(self) -> str:
@@ -258,6 +201,11 @@ class WeightNet(nn.Module):
         residual: add identity skips around equal-width blocks.
         negative_slope: LeakyReLU slope.
         cn_eps: ContextNorm epsilon.
+        attention_after: indices of the blocks after which an
+            :class:`~twoview.models.set_attention.InducedSetAttention` layer adds global
+            context across the pair's matches (empty: the plain PointNet).
+        attention_inducing: inducing queries of each attention layer.
+        attention_heads: heads of each attention layer.
     """
 
     def __init__(
@@ -268,6 +216,9 @@ class WeightNet(nn.Module):
         residual: bool = True,
         negative_slope: float = 0.01,
         cn_eps: float = 1e-5,
+        attention_after: Sequence[int] = (),
+        attention_inducing: int = 16,
+        attention_heads: int = 4,
     ) -> None:
         super().__init__()
         widths = tuple(int(w) for w in widths)
@@ -282,6 +233,15 @@ class WeightNet(nn.Module):
             _Block(chans[i], chans[i + 1], residual, negative_slope, cn_eps)
             for i in range(len(widths))
         )
+        after = sorted({int(i) for i in attention_after})
+        if after and (after[0] < 0 or after[-1] >= len(widths)):
+            raise UsageError(
+                f"attention_after: block indices must lie in [0, {len(widths) - 1}], got {after}"
+            )
+        self.attention = nn.ModuleDict(
+            {str(i): InducedSetAttention(widths[i], attention_inducing, attention_heads)
+             for i in after}
+        )  # fmt: skip
         self.out = nn.Conv1d(widths[-1], 1, kernel_size=1)
 
     def logits(self, features: Tensor, mask: Tensor) -> Tensor:
@@ -306,8 +266,10 @@ class WeightNet(nn.Module):
             return self._inference_logits(features, mask)
         packing = Packing.from_mask(mask)
         x = packing.pack(features).to(self.out.weight.dtype)  # (K, C)
-        for block in self.blocks:
+        for i, block in enumerate(self.blocks):
             x = block(x, packing)
+            if str(i) in self.attention:
+                x = self.attention[str(i)](x, packing)
         logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]  # (K,)
         return packing.unpack(logits)
 
@@ -331,8 +293,12 @@ class WeightNet(nn.Module):
             if x.shape[0] == 0:
                 continue
             x = x.to(self.out.weight.dtype)
-            for block, (bn_scale, bn_shift) in zip(self.blocks, folds, strict=True):
+            one_pair = Packing.from_mask(torch.ones(1, x.shape[0], dtype=torch.bool,
+                                                    device=x.device)) if self.attention else None
+            for j, (block, (bn_scale, bn_shift)) in enumerate(zip(self.blocks, folds, strict=True)):
                 x = block.inference(x, bn_scale, bn_shift)
+                if str(j) in self.attention:
+                    x = self.attention[str(j)](x, one_pair)
             logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]
             if idx is None:
                 out[i] = logits
