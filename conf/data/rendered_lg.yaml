@@ -15,3 +15,6 @@ test: null
 max_matches: 2048
 batch_size: 8
 num_workers: 0
+# > 0: a curriculum on the outlier ratio over the first N epochs, easiest pairs first
+# (needs trainer.reload_dataloaders_every_n_epochs=1; experiment=rendered_lg_hard_ihls_curriculum)
+curriculum_epochs: 0

@@ -69,8 +69,8 @@ def test_a_file_that_is_not_the_pinned_one_is_refused(monkeypatch, tmp_path: Pat
     entry = PRETRAINED["aliked_lightglue"]
     monkeypatch.setitem(PRETRAINED, "aliked_lightglue",
                         dataclasses.replace(entry, sha256="0" * 64))
-    with pytest.raises(UsageError, match=r"has sha256 ecf5fdf50482\.\.\., not the pinned "
-                                         r"000000000000\.\.\.; reinstall"):
+    with pytest.raises(UsageError, match=rf"has sha256 {entry.sha256[:12]}\.\.\., not the "
+                                         r"pinned 000000000000\.\.\.; reinstall"):
         resolve_checkpoint("pretrained:aliked_lightglue")
     monkeypatch.setitem(PRETRAINED, "gone", dataclasses.replace(entry, file="gone.ckpt"))
     with pytest.raises(UsageError, match="gone.ckpt is missing"):

@@ -140,17 +140,31 @@ class MatchCacheDataset(Dataset):
                 return self._loaded[k], index - s["start"]
         raise IndexError(f"pair {index} is in no shard of {self.root}")
 
+    def _kept(self, z: dict[str, np.ndarray], j: int) -> np.ndarray:
+        """Rows of pair ``j`` of shard ``z`` that an item keeps: all, or the ``max_matches``
+        most confident (tau channel 0), in their stored order."""
+        a, b = int(z["offsets"][j]), int(z["offsets"][j + 1])
+        if b - a <= self.max_matches:
+            return np.arange(a, b)
+        top = np.argsort(-z["tau"][a:b, 0], kind="stable")[:self.max_matches]
+        return a + np.sort(top)
+
+    def outlier_ratios(self) -> np.ndarray:
+        """(num_pairs,) float64 outlier ratio of each pair's kept matches (the items'
+        ``outlier_ratio``), read from the shards without building the items."""
+        out = np.zeros(self.num_pairs)
+        for index in range(self.num_pairs):
+            z, j = self._shard(index)
+            keep = self._kept(z, j)
+            out[index] = 1.0 - z["is_inlier"][keep].mean() if len(keep) else 0.0
+        return out
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} pairs")
         z, j = self._shard(index)
-        a, b = int(z["offsets"][j]), int(z["offsets"][j + 1])
-        n = b - a
-        keep = np.arange(a, b)
-        if n > self.max_matches:
-            top = np.argsort(-z["tau"][a:b, 0], kind="stable")[:self.max_matches]
-            keep = a + np.sort(top)
+        keep = self._kept(z, j)
         k = len(keep)
         m = min(max(-(-k // PAD_MULTIPLE) * PAD_MULTIPLE, 8), max(self.max_matches, k, 8))
 

@@ -47,7 +47,7 @@ class PretrainedHead:
 PRETRAINED: dict[str, PretrainedHead] = {
     "aliked_lightglue": PretrainedHead(
         file="aliked_lightglue.ckpt",
-        sha256="ecf5fdf504823b720198e25c7e4a91e74453e644306a459defcb1d0d49e00655",
+        sha256="db6a2e338b585a4745db0600e818d18c434c3ee22dfcc8b4cf0f434e38165735",
         matcher="aliked_lightglue"),
     "disk_lightglue": PretrainedHead(
         file="disk_lightglue.ckpt",

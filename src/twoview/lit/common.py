@@ -52,11 +52,14 @@ class SplitLoaders(L.LightningDataModule):
 
     datasets: dict[str, Dataset]
 
-    def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        if name not in self.datasets:
-            raise RuntimeError(f"{type(self).__name__}: no '{name}' split configured")
+    def _loader(self, name: str, shuffle: bool, dataset: Dataset | None = None) -> DataLoader:
+        """The loader of split ``name`` (or of ``dataset``, a part of it)."""
+        if dataset is None:
+            if name not in self.datasets:
+                raise RuntimeError(f"{type(self).__name__}: no '{name}' split configured")
+            dataset = self.datasets[name]
         return DataLoader(
-            self.datasets[name], batch_size=self.hparams.batch_size, shuffle=shuffle,
+            dataset, batch_size=self.hparams.batch_size, shuffle=shuffle,
             num_workers=self.hparams.num_workers, collate_fn=collate_pairs,
             persistent_workers=self.hparams.num_workers > 0,
         )

@@ -5,10 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
-from torch.utils.data import Dataset
+from torch.utils.data import DataLoader, Dataset, Subset
 
 from twoview.data import MatchCacheDataset, SyntheticTwoView
+from twoview.errors import UsageError
 from twoview.lit.common import SplitLoaders
 
 
@@ -102,6 +104,11 @@ class MatchCacheDataModule(SplitLoaders):
         max_matches: padded length M (a pair with more keeps its M most confident).
         batch_size: pairs per device and step.
         num_workers: DataLoader workers.
+        curriculum_epochs: a curriculum on the outlier ratio (0: off). In epoch
+            e < ``curriculum_epochs`` the train loader draws only the train pairs whose
+            outlier ratio is at most its (e + 1) / (curriculum_epochs + 1) quantile, easiest
+            first; from epoch ``curriculum_epochs`` on, all of them. Needs the trainer's
+            ``reload_dataloaders_every_n_epochs=1``.
 
     Raises:
         FileNotFoundError: a split folder holds no cache (names the builder command).
@@ -117,15 +124,20 @@ class MatchCacheDataModule(SplitLoaders):
         max_matches: int = 2048,
         batch_size: int = 8,
         num_workers: int = 0,
+        curriculum_epochs: int = 0,
     ) -> None:
         super().__init__()
+        if int(curriculum_epochs) < 0:
+            raise UsageError(f"curriculum_epochs: must be >= 0, got {curriculum_epochs}")
         self.split_kwargs = {"train": _kwargs(train), "val": _kwargs(val),
                              "test": _kwargs(test) if test is not None else None}
         self.save_hyperparameters({"match_cache_dir": str(match_cache_dir),
                                    **self.split_kwargs, "max_matches": max_matches,
-                                   "batch_size": batch_size, "num_workers": num_workers},
+                                   "batch_size": batch_size, "num_workers": num_workers,
+                                   "curriculum_epochs": int(curriculum_epochs)},
                                   logger=False)
         self.datasets: dict[str, Dataset] = {}
+        self._train_ratios: np.ndarray | None = None
 
     def setup(self, stage: str | None = None) -> None:
         root = Path(self.hparams.match_cache_dir).expanduser()
@@ -138,3 +150,24 @@ class MatchCacheDataModule(SplitLoaders):
         if len(schemas) > 1:
             raise ValueError(f"match cache splits under {root} have different tau schemas: "
                              f"{sorted(schemas)}")
+
+    def curriculum_pairs(self, epoch: int) -> np.ndarray:
+        """Indices of the train pairs that epoch ``epoch`` draws (see ``curriculum_epochs``)."""
+        train = self.datasets["train"]
+        stages = self.hparams.curriculum_epochs
+        if epoch >= stages:
+            return np.arange(len(train))
+        if self._train_ratios is None:
+            self._train_ratios = train.outlier_ratios()
+        cut = np.quantile(self._train_ratios, (epoch + 1) / (stages + 1))
+        return np.flatnonzero(self._train_ratios <= cut)
+
+    def train_dataloader(self) -> DataLoader:
+        if self.hparams.curriculum_epochs == 0:
+            return super().train_dataloader()
+        trainer = self.trainer
+        if trainer is None or trainer.reload_dataloaders_every_n_epochs != 1:
+            raise UsageError("data.curriculum_epochs > 0 needs "
+                             "trainer.reload_dataloaders_every_n_epochs=1")
+        pairs = self.curriculum_pairs(trainer.current_epoch).tolist()
+        return self._loader("train", shuffle=True, dataset=Subset(self.datasets["train"], pairs))
