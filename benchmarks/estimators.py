@@ -14,7 +14,7 @@ magsac_px's and poselib's, and how far the batched poses are from the one-at-a-t
 writes it all as JSON.
 
 Usage:
-    python benchmarks/estimators.py --ckpt outputs/train/<run>/checkpoints/last.ckpt
+    python benchmarks/estimators.py --ckpt outputs/train/<run>/checkpoints/best.ckpt
     python benchmarks/estimators.py --quick   # 8 pairs, a tiny random head: a smoke run
 """
 

@@ -1,7 +1,7 @@
 """Gradient agreement of the IHLS backwards on one fixed batch: implicit against unrolled.
 
     python benchmarks/grad_agreement.py                         # the default job's head at init
-    python benchmarks/grad_agreement.py --ckpt RUN/checkpoints/last.ckpt   # trained weights
+    python benchmarks/grad_agreement.py --ckpt RUN/checkpoints/best.ckpt   # trained weights
     python benchmarks/grad_agreement.py --quick                 # small smoke run
 
 Each variant is a point of the ablation's backward line (conf/ablation: ``default`` =

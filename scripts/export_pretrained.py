@@ -1,6 +1,6 @@
 """Export a trained head as a shipped ``pretrained:<name>`` file (twoview/pretrained).
 
-    python scripts/export_pretrained.py outputs/train/rlg1/checkpoints/epoch001.ckpt \\
+    python scripts/export_pretrained.py outputs/train/rlg1/checkpoints/best.ckpt \\
         --name aliked_lightglue --matcher aliked_lightglue \\
         --command "python train.py experiment=rendered_lg_ihls seed=1"
 

@@ -27,7 +27,7 @@ previous version's pipeline, measured on the same pairs and checkpoints).
 Usage:
     python scripts/sweep_threshold.py --estimator poselib --values 0.5,1,1.5,2,3 \
         --split val --preset synthetic_hard --num-pairs 200 --out conf/protocol/poselib.json
-    python scripts/sweep_threshold.py --estimator learned --ckpt last.ckpt --batch-size 32 \
+    python scripts/sweep_threshold.py --estimator learned --ckpt best.ckpt --batch-size 32 \
         --grid "start=head,poselib;schedule=[pose+pose],[ihls+pose+pose]" --tolerance 0.25
 """
 

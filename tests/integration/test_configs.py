@@ -97,7 +97,7 @@ def test_default_train_config_instantiates() -> None:
     assert type(module.head.start).__name__ == "GuidedStart"
     assert module.head.start.num_hypotheses == cfg.model.start.num_hypotheses
     assert datamodule.hparams.batch_size == cfg.data.batch_size
-    for name in ("model_checkpoint", "lr_monitor"):
+    for name in ("model_checkpoint", "last_checkpoint", "lr_monitor"):
         instantiate(cfg.callbacks[name])
 
 

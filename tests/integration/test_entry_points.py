@@ -41,6 +41,7 @@ def test_train_short_fit_saves_checkpoint_and_table(tmp_path: Path) -> None:
                 f"hydra.run.dir={tmp_path}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "checkpoints" / "last.ckpt").exists()
+    assert (tmp_path / "checkpoints" / "best.ckpt").exists()
     table = (tmp_path / "final_eval" / "table.md").read_text()
     assert "learned" in table and "lsq" in table
     result = json.loads((tmp_path / "final_eval" / "synthetic_easy" / "learned.json").read_text())
@@ -106,24 +107,30 @@ def test_eval_compare_runs_estimators_on_the_same_pairs(tmp_path: Path) -> None:
     assert "ihls" in (tmp_path / "compare" / "table.md").read_text()
 
 
-def _last_step(run_dir: Path) -> int:
-    ckpt = torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu",
+def _step(run_dir: Path, name: str = "last") -> int:
+    ckpt = torch.load(run_dir / "checkpoints" / f"{name}.ckpt", map_location="cpu",
                       weights_only=True)
     return int(ckpt["global_step"])
 
 
 @pytest.mark.slow  # a subprocess or training run of more than 10 s
 def test_resume_from_last_continues_the_step_count(tmp_path: Path) -> None:
-    common = [*TINY_DATA, "final_eval.enabled=false", f"hydra.run.dir={tmp_path}"]
-    proc = _run("train.py", "trainer.max_epochs=1", *common)
+    # The monitor "epoch" in mode min improves only at epoch 0: last.ckpt must still follow
+    # every later epoch (Lightning's own save_last would stay at the best one).
+    common = [*TINY_DATA, "final_eval.enabled=false", f"hydra.run.dir={tmp_path}",
+              "optimized_metric=epoch", "callbacks.model_checkpoint.mode=min"]
+    proc = _run("train.py", "trainer.max_epochs=2", *common)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    first = _last_step(tmp_path)
-    assert first == 2  # 8 pairs / batch 4
+    per_epoch = 2  # 8 pairs / batch 4
+    assert _step(tmp_path) == 2 * per_epoch
+    assert _step(tmp_path, "best") == per_epoch
     record = json.loads((tmp_path / "run_record.json").read_text())
     assert record["seed"] == 0 and len(record["data_hash"]) == 16 and "git_commit" in record
-    proc = _run("train.py", "trainer.max_epochs=2", "ckpt_path=last", *common)
+    proc = _run("train.py", "trainer.max_epochs=3", "ckpt_path=last", *common)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert _last_step(tmp_path) == 2 * first
+    assert _step(tmp_path) == 3 * per_epoch
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["best.ckpt",
+                                                                          "last.ckpt"]
 
 
 @pytest.mark.slow  # a subprocess or training run of more than 10 s

@@ -9,7 +9,7 @@ Every problem with the file is a one-line error naming it: FileNotFoundError whe
 missing, :class:`~twoview.errors.UsageError` (a ValueError) when it cannot be used.
 
 Example:
-    >>> head, hparams = head_from_checkpoint("outputs/.../checkpoints/last.ckpt")
+    >>> head, hparams = head_from_checkpoint("outputs/.../checkpoints/best.ckpt")
     >>> hparams["inlier_threshold"]
     0.5
 """
