@@ -9,6 +9,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from twoview.errors import UsageError
 from twoview.models import ContextNorm, MaskedBatchNorm1d, Packing, WeightNet
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -249,3 +250,34 @@ class TestWeightNet:
             net(torch.zeros(2, 10, 6), torch.ones(2, 9, dtype=torch.bool))
         with pytest.raises(ValueError, match="widths"):
             WeightNet(6, ())
+
+
+class TestPriorChannel:
+    def _net(self) -> WeightNet:
+        torch.manual_seed(0)
+        return WeightNet(6, (8, 8), prior_channel=2).double()
+
+    @pytest.mark.parametrize("folded", [False, True])
+    def test_a_silent_net_returns_the_priors_logit(self, folded: bool):
+        net = self._net().eval()
+        with torch.no_grad():
+            net.out.weight.zero_()
+            net.out.bias.zero_()
+        x = torch.rand(2, 7, 6, dtype=torch.float64)
+        x[0, 0, 2] = 1.0  # clamped, not an infinite logit
+        mask = _mask([7, 4], 7)
+        with torch.set_grad_enabled(not folded):
+            logits = net.logits(x, mask)
+        expected = torch.logit(x[..., 2].clamp(1e-4, 1 - 1e-4)) * mask
+        torch.testing.assert_close(logits.detach(), expected)
+        assert torch.isfinite(logits).all()
+
+    def test_the_scale_learns(self):
+        net = self._net().train()
+        x, mask = torch.rand(2, 7, 6, dtype=torch.float64), _mask([7, 4], 7)
+        net(x, mask).sum().backward()
+        assert net.prior_scale.grad is not None and net.prior_scale.grad.abs() > 0
+
+    def test_guard(self):
+        with pytest.raises(UsageError, match=r"prior_channel: must lie in \[0, 5\]"):
+            WeightNet(6, (8,), prior_channel=6)

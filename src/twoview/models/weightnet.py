@@ -206,6 +206,10 @@ class WeightNet(nn.Module):
             context across the pair's matches (empty: the plain PointNet).
         attention_inducing: inducing queries of each attention layer.
         attention_heads: heads of each attention layer.
+        prior_channel: an input channel in [0, 1] that already ranks the matches (e.g. the
+            matcher's confidence): its logit, times a learned scale that starts at 1, is
+            added to the output logits, so the net learns a correction to that ranking
+            (None: off).
     """
 
     def __init__(
@@ -219,6 +223,7 @@ class WeightNet(nn.Module):
         attention_after: Sequence[int] = (),
         attention_inducing: int = 16,
         attention_heads: int = 4,
+        prior_channel: int | None = None,
     ) -> None:
         super().__init__()
         widths = tuple(int(w) for w in widths)
@@ -243,6 +248,18 @@ class WeightNet(nn.Module):
              for i in after}
         )  # fmt: skip
         self.out = nn.Conv1d(widths[-1], 1, kernel_size=1)
+        if prior_channel is not None and not 0 <= int(prior_channel) < self.in_channels:
+            raise UsageError(f"prior_channel: must lie in [0, {self.in_channels - 1}], got "
+                             f"{prior_channel}")
+        self.prior_channel = None if prior_channel is None else int(prior_channel)
+        self.prior_scale = nn.Parameter(torch.ones(())) if prior_channel is not None else None
+
+    def _prior(self, x: Tensor) -> Tensor | float:
+        """The prior logits of (..., C) input rows (0 when off)."""
+        if self.prior_channel is None:
+            return 0.0
+        p = x[..., self.prior_channel].clamp(1e-4, 1 - 1e-4)
+        return self.prior_scale * torch.logit(p)
 
     def logits(self, features: Tensor, mask: Tensor) -> Tensor:
         """The pre-sigmoid output: what :meth:`forward` passes through the sigmoid.
@@ -266,11 +283,12 @@ class WeightNet(nn.Module):
             return self._inference_logits(features, mask)
         packing = Packing.from_mask(mask)
         x = packing.pack(features).to(self.out.weight.dtype)  # (K, C)
+        prior = self._prior(x)
         for i, block in enumerate(self.blocks):
             x = block(x, packing)
             if str(i) in self.attention:
                 x = self.attention[str(i)](x, packing)
-        logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]  # (K,)
+        logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0] + prior  # (K,)
         return packing.unpack(logits)
 
     def _folded_inference(self) -> bool:
@@ -293,13 +311,14 @@ class WeightNet(nn.Module):
             if x.shape[0] == 0:
                 continue
             x = x.to(self.out.weight.dtype)
+            prior = self._prior(x)
             one_pair = Packing.from_mask(torch.ones(1, x.shape[0], dtype=torch.bool,
                                                     device=x.device)) if self.attention else None
             for j, (block, (bn_scale, bn_shift)) in enumerate(zip(self.blocks, folds, strict=True)):
                 x = block.inference(x, bn_scale, bn_shift)
                 if str(j) in self.attention:
                     x = self.attention[str(j)](x, one_pair)
-            logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0]
+            logits = F.linear(x, self.out.weight[..., 0], self.out.bias)[:, 0] + prior
             if idx is None:
                 out[i] = logits
             else:
