@@ -120,3 +120,29 @@ def test_eval_config_takes_a_pretrained_name() -> None:
             "+checkpoints={learned@x: 'pretrained:aliked_lightglue'}"])
     assert cfg.ckpt == "pretrained:aliked_lightglue"
     assert cfg.checkpoints["learned@x"] == "pretrained:aliked_lightglue"
+
+
+REAL_PAIRS = ROOT / ".." / "shared" / "data" / "real_pairs" / "strecha_dev"
+
+
+@pytest.mark.slow  # two real pairs matched at 1536 x 1024 on CPU
+@pytest.mark.skipif(not REAL_PAIRS.is_dir(), reason=f"real pairs not found at {REAL_PAIRS}")
+@pytest.mark.parametrize("matcher", ["aliked_lightglue", "sift"])
+def test_eval_on_real_pairs_with_the_shipped_head_needs_no_training(
+        tmp_path: Path, matcher: str) -> None:
+    # the acceptance command, from a clean home (no match cache, no trained head)
+    env = {"HOME": str(tmp_path / "home"), "WANDB_MODE": "offline", "HYDRA_FULL_ERROR": "0",
+           "PATH": "/usr/bin:/bin"}
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [sys.executable, "eval.py", "benchmark=pairs", f"data.root={REAL_PAIRS}",
+         f"matcher={matcher}", "estimator=learned", f"ckpt=pretrained:{matcher}",
+         "benchmark.max_pairs=2", "progress=false", "num_threads=2", f"hydra.run.dir={out}"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((out / "results.json").read_text())
+    assert result["estimator"] == "learned" and result["n_pairs"] == 2
+    assert result["failures"] == 0
+    # these are easy LIDAR-accurate pairs: a head that reads the wrong tau or a broken
+    # matcher lands far from the ground truth
+    assert max(max(p["err_R"], p["err_t"]) for p in result["per_pair"]) < 5.0
