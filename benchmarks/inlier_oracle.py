@@ -118,26 +118,33 @@ def load_pairs(args: argparse.Namespace) -> tuple[str, list[dict[str, Any]]]:
     return name, [dataset[i] for i in range(min(n, len(dataset)))]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_pair_and_row_arguments(ap: argparse.ArgumentParser, estimators: str) -> None:
+    """The arguments that pick the pairs (read by :func:`load_pairs`) and the estimator rows
+    (``--estimators``, default ``estimators``; ``--set``, ``--ckpt``, ``--device``,
+    ``--batch-size``); benchmarks/sampler_seeds.py takes the same ones."""
     ap.add_argument("--benchmark", default="synthetic_hard", help="a synthetic benchmark")
     ap.add_argument("--cache", type=Path, default=None,
                     help="a match cache split directory instead (e.g. DIR/test)")
     ap.add_argument("--eval", default=None,
                     help="an image benchmark instead, as eval.py overrides (quoted)")
-    ap.add_argument("--epipolar-px", type=float, default=None,
-                    help="label true inliers by their Sampson distance (px) to the GT pose")
-    ap.add_argument("--far-px", type=float, default=None,
-                    help="also run with only the outliers beyond this Sampson distance (px) "
-                         "to the GT pose removed")
     ap.add_argument("--num-pairs", type=int, default=500)
-    ap.add_argument("--estimators", default="magsac_px,poselib",
+    ap.add_argument("--estimators", default=estimators,
                     help="comma-separated conf/estimator configs")
     ap.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                     help="override a row's config, e.g. poselib.threshold_px=1 (repeatable)")
     ap.add_argument("--ckpt", default=None, help="checkpoint of the learned row")
     ap.add_argument("--device", default="cpu", help="device of the learned row (cpu, cuda)")
     ap.add_argument("--batch-size", type=int, default=32)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_pair_and_row_arguments(ap, "magsac_px,poselib")
+    ap.add_argument("--epipolar-px", type=float, default=None,
+                    help="label true inliers by their Sampson distance (px) to the GT pose")
+    ap.add_argument("--far-px", type=float, default=None,
+                    help="also run with only the outliers beyond this Sampson distance (px) "
+                         "to the GT pose removed")
     ap.add_argument("--quick", action="store_true", help="8 pairs: a smoke run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/inlier_oracle.json"))
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)

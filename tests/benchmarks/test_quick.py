@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -27,7 +28,7 @@ def _quick(script: str, out: Path) -> subprocess.CompletedProcess:
 
 def test_every_benchmark_script_has_a_smoke_test():
     assert SCRIPTS == ["estimators.py", "grad_agreement.py", "ihls.py", "inlier_oracle.py",
-                       "train_step.py"], \
+                       "sampler_seeds.py", "train_step.py"], \
         f"add a --quick test for {SCRIPTS}"
 
 
@@ -135,14 +136,7 @@ def test_inlier_oracle_quick(tmp_path):
 
 
 def test_inlier_oracle_needs_labels_and_a_checkpoint(monkeypatch):
-    import importlib.util
-
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # as when run as a script
-
-    spec = importlib.util.spec_from_file_location("oracle",
-                                                  ROOT / "benchmarks" / "inlier_oracle.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script_module(monkeypatch)
     pair = {"mask": torch.tensor([True, True, False]), "is_inlier": torch.tensor([1, 0, 1]),
             "pair_id": "p"}
     assert mod.inliers_only(pair)["mask"].tolist() == [True, False, False]
@@ -152,12 +146,14 @@ def test_inlier_oracle_needs_labels_and_a_checkpoint(monkeypatch):
         mod.main(["--estimators", "learned"])
 
 
-def _oracle_module(monkeypatch):
+def _script_module(monkeypatch, script: str = "inlier_oracle.py"):
+    """A benchmarks/ script imported as a module, with benchmarks/ on the path as when it
+    runs as a script."""
     import importlib.util
 
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location("oracle",
-                                                  ROOT / "benchmarks" / "inlier_oracle.py")
+    spec = importlib.util.spec_from_file_location(Path(script).stem,
+                                                  ROOT / "benchmarks" / script)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -166,7 +162,7 @@ def _oracle_module(monkeypatch):
 def test_inlier_oracle_labels_unlabelled_pairs_by_the_gt_pose(monkeypatch):
     from twoview.data import SyntheticTwoView
 
-    mod = _oracle_module(monkeypatch)
+    mod = _script_module(monkeypatch)
     item = SyntheticTwoView("synthetic_easy", seed=0, num_pairs=1)[0]
     x1 = item["x1_gt"].clone()
     x1[:5, 1] += 30.0  # 5 matches far off their epipolar lines (the rest exact)
@@ -197,7 +193,7 @@ def test_inlier_oracle_on_an_image_benchmark_of_eval(tmp_path):
 
 
 def test_inlier_oracle_set_overrides_a_rows_config(monkeypatch, tmp_path):
-    mod = _oracle_module(monkeypatch)
+    mod = _script_module(monkeypatch)
     assert mod.parse_overrides(["poselib.threshold_px=1", "poselib.seed=3"], ["poselib"]) == {
         "poselib": {"threshold_px": 1, "seed": 3}}
     with pytest.raises(ValueError, match="'ransac' is not one of --estimators"):
@@ -211,7 +207,7 @@ def test_inlier_oracle_set_overrides_a_rows_config(monkeypatch, tmp_path):
 
 
 def test_inlier_oracle_far_px_removes_only_the_far_outliers(monkeypatch):
-    mod = _oracle_module(monkeypatch)
+    mod = _script_module(monkeypatch)
     K = torch.tensor([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
     T = torch.eye(4)
     T[0, 3] = 1.0  # pure x-translation: epipolar lines are the rows y = const
@@ -226,3 +222,54 @@ def test_inlier_oracle_far_px_removes_only_the_far_outliers(monkeypatch):
                                                                       False]
     with pytest.raises(ValueError, match="pair p: no is_inlier labels, --far-px needs them"):
         mod.far_outliers_removed({k: v for k, v in pair.items() if k != "is_inlier"}, 2.0)
+
+
+def test_sampler_seeds_quick(tmp_path):
+    """One row per estimator, one AUC per seed, and the mean and std of those."""
+    out = tmp_path / "seeds.json"
+    proc = _quick("sampler_seeds.py", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "## Sampler seeds 0, 1, 2: the first 8 pairs of synthetic_hard" in proc.stdout
+    report = json.loads(out.read_text())
+    (row,) = report["rows"]
+    assert row["estimator"] == "poselib" and row["seeds"] == [0, 1, 2]
+    auc5 = row["auc_per_seed"]["auc@5"]
+    assert len(auc5) == 3 and len(set(auc5)) > 1  # the seeds did draw other samples
+    assert row["mean"]["auc@5"] == pytest.approx(sum(auc5) / 3)
+    assert row["std"]["auc@5"] == pytest.approx(statistics.stdev(auc5))
+
+
+@pytest.mark.parametrize("name", ["learned", "learned_fast"])
+def test_sampler_seed_of_a_learned_row_is_its_starts(monkeypatch, name):
+    from twoview.runner import build_estimator, estimator_config
+
+    mod = _script_module(monkeypatch, "sampler_seeds.py")
+    cfg = estimator_config(name)
+    cfg.ckpt = "pretrained:sift"
+    est = build_estimator(mod.seeded_config(name, cfg, 3))
+    default = build_estimator(cfg)
+    assert type(est.start_module) is type(default.start_module)
+    assert est.start_module.seed == 3 and default.start_module.seed == 0
+    # only the seed changed: every other setting of the start is its default
+    def settings(module):
+        return {k: v for k, v in vars(module).items() if not k.startswith("_") and k != "seed"}
+    assert settings(est.start_module) == settings(default.start_module)
+    assert "threshold_px" in settings(est.start_module)
+    assert est.schedule == default.schedule
+
+
+def test_sampler_seeds_refuses_rows_without_a_seed(monkeypatch):
+    from twoview.errors import UsageError
+    from twoview.runner import estimator_config
+
+    mod = _script_module(monkeypatch, "sampler_seeds.py")
+    with pytest.raises(UsageError, match="magsac_px: no sampler seed"):
+        mod.seeded_config("magsac_px", estimator_config("magsac_px"), 1)
+    cfg = estimator_config("learned", {"start": "eight_point"})
+    with pytest.raises(UsageError, match="start 'eight_point' has no sampler seed"):
+        mod.seeded_config("learned", cfg, 1)
+    assert mod.seeded_config("poselib", estimator_config("poselib"), 5).seed == 5
+    with pytest.raises(SystemExit):
+        mod.main(["--estimators", "poselib", "--seeds", "0"])
+    with pytest.raises(SystemExit):
+        mod.main(["--estimators", "learned"])  # no --ckpt
