@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from hydra.utils import get_class
 from ihls import resolve_device, write_json
 from inlier_oracle import add_pair_and_row_arguments, load_pairs, parse_overrides
 from omegaconf import DictConfig, OmegaConf
@@ -62,6 +63,8 @@ def seeded_config(name: str, cfg: DictConfig, seed: int) -> DictConfig:
             cls = STARTS[start]
             out.start = {"_target_": f"{cls.__module__}.{cls.__qualname__}", "seed": seed}
         elif OmegaConf.is_dict(start) and "_target_" in start:
+            if "seed" not in inspect.signature(get_class(start._target_)).parameters:
+                raise UsageError(f"{name}: its start {start._target_} has no sampler seed")
             out.start.seed = seed
         else:
             raise UsageError(f"{name}: cannot set the seed of start {start!r}")

@@ -268,6 +268,13 @@ def test_sampler_seeds_refuses_rows_without_a_seed(monkeypatch):
     cfg = estimator_config("learned", {"start": "eight_point"})
     with pytest.raises(UsageError, match="start 'eight_point' has no sampler seed"):
         mod.seeded_config("learned", cfg, 1)
+    cfg = estimator_config("learned", {"start": {"_target_": "twoview.models.EightPointStart"}})
+    with pytest.raises(UsageError, match="EightPointStart has no sampler seed"):
+        mod.seeded_config("learned", cfg, 1)
+    cfg = estimator_config("learned", {"start": {"_target_": "twoview.models.PoseLibStart",
+                                                 "threshold_px": 3.0}})
+    start = mod.seeded_config("learned", cfg, 4).start
+    assert start.seed == 4 and start.threshold_px == 3.0  # the row's own settings are kept
     assert mod.seeded_config("poselib", estimator_config("poselib"), 5).seed == 5
     with pytest.raises(SystemExit):
         mod.main(["--estimators", "poselib", "--seeds", "0"])
