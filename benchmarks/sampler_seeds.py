@@ -42,8 +42,6 @@ from twoview.evaluation import THRESHOLDS, evaluate
 from twoview.models import STARTS
 from twoview.runner import build_estimator, estimator_config
 
-SEEDED_STARTS = ("guided", "poselib")
-
 
 def seeded_config(name: str, cfg: DictConfig, seed: int) -> DictConfig:
     """A copy of the row's estimator config with its sampler's seed set to ``seed``.
@@ -56,18 +54,18 @@ def seeded_config(name: str, cfg: DictConfig, seed: int) -> DictConfig:
         out.start = inspect.signature(LearnedEstimator).parameters["start"].default
     if "start" in out:
         start = out.start
-        if isinstance(start, str):
-            if start not in SEEDED_STARTS:
-                raise UsageError(f"{name}: its start {start!r} has no sampler seed (seedable "
-                                 f"starts: {', '.join(SEEDED_STARTS)})")
-            cls = STARTS[start]
-            out.start = {"_target_": f"{cls.__module__}.{cls.__qualname__}", "seed": seed}
+        if isinstance(start, str) and start in STARTS:
+            cls, label = STARTS[start], repr(start)
         elif OmegaConf.is_dict(start) and "_target_" in start:
-            if "seed" not in inspect.signature(get_class(start._target_)).parameters:
-                raise UsageError(f"{name}: its start {start._target_} has no sampler seed")
-            out.start.seed = seed
+            cls, label = get_class(start._target_), start._target_
         else:
             raise UsageError(f"{name}: cannot set the seed of start {start!r}")
+        if "seed" not in inspect.signature(cls).parameters:
+            raise UsageError(f"{name}: its start {label} has no sampler seed")
+        if isinstance(start, str):
+            out.start = {"_target_": f"{cls.__module__}.{cls.__qualname__}", "seed": seed}
+        else:
+            out.start.seed = seed
     elif "seed" in out:
         out.seed = seed
     else:
